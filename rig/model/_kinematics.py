@@ -65,6 +65,22 @@ def solve_kappa(design: Design, theta1):
 
     This is the raw, non-raising form used by the optimizer and the assembly-range search.
     """
+    th2, th3, k1, k2, _, _ = _solve_loops(design, theta1)
+    return th2, th3, k1, k2
+
+
+def transmission_cosines(design: Design, theta1):
+    """cos μ1, cos μ2 of the two four-bars' transmission angles (coupler vs driven link, at C1B and C2B).
+
+    By the law of cosines in the triangles (C1A, J2, C1B) and (C2A, J3, C2B): cos μ = (c² + d² − |V|²)/(2·c·d).
+    μ = 90° transmits force best; cos μ = ±1 is a dead point.
+    """
+    _, _, _, _, nv, nw = _solve_loops(design, theta1)
+    return ((design.c1**2 + design.d2**2 - nv**2) / (2 * design.c1 * design.d2),
+            (design.c2**2 + design.d4**2 - nw**2) / (2 * design.c2 * design.d4))
+
+
+def _solve_loops(design: Design, theta1):
     p1, p2, p3, p4 = _angles(design)
     th1 = np.asarray(theta1, dtype=float)
     j2 = design.l1 * e(th1)
@@ -81,7 +97,7 @@ def solve_kappa(design: Design, theta1):
     k2 = (design.c2**2 - nw**2 - design.d4**2) / (2 * design.d4 * nw)
     with np.errstate(invalid="ignore"):
         th3 = np.arctan2(w[..., 1], w[..., 0]) - np.arccos(k2) + p4 + HALF_PI
-    return th2, th3, k1, k2
+    return th2, th3, k1, k2, nv, nw
 
 
 def forward(design: Design, theta1, *, check: bool = True) -> Pose:
