@@ -1,0 +1,349 @@
+"""Synthetic camera: renders the linkage of any design at any pose as the calibrated rig camera would see it.
+
+The camera is a pinhole with lens distortion looking at the (tilted) linkage plane, both given by a
+:class:`~rig.vision._calibration_file.Calibration` with a plane pose. Everything is drawn in plane millimetres and
+mapped through the calibration, so perspective and distortion are exact:
+
+- the static scene (backdrop, stand, illumination gradient, distractors) is drawn once and cached;
+- link bars and pivots are polygons outlined densely in the plane, projected, and filled anti-aliased (OpenCV);
+- marker discs get analytic coverage: every pixel centre of a small ROI is mapped back to the plane through a
+  cached pixel → plane map, and its signed distance to the disc edge (converted to pixels by the local scale)
+  gives the covered fraction. No supersampling needed, and the disc is exact under perspective and distortion.
+
+Ground truth: ``frame.markers_px`` is the projection of each disc's *centre*. Under perspective the centroid of
+the projected disc differs from it by a few hundredths of a pixel; the detector (rig.vision) corrects for that
+when it has a calibration, so the truth here is the geometric one.
+
+Motion blur is a symmetric line kernel (length ``blur_px``, direction ``blur_angle_deg``) over the moving parts,
+so it does not move a blob's centroid; sensor noise is Gaussian, drawn from a seeded bank of noise frames.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from rig.errors import CalibrationError, VisionError
+from rig.model._design import Design
+from rig.vision._calibration_file import Calibration, PlanePose
+
+MARKER_NAMES: tuple[str, ...] = ("J1", "J2", "J3", "TIP")
+SIM_IMAGE_SIZE = (1280, 720)
+_PLANE_MAP_CACHE: dict[bytes, np.ndarray] = {}
+
+# BGR colours of the scene (before illumination).
+_BACKDROP_BGR = (150, 156, 160)
+_STAND_BGR = (70, 72, 76)
+_LINK_BGR = (215, 215, 210)       # white-ish PLA
+_CLINK_BGR = (120, 120, 118)      # constraint links, grey
+_PIVOT_BGR = (45, 45, 45)
+_MARKER_BGR = (205, 95, 25)       # blue
+_OCCLUDER_BGR = (95, 120, 160)    # a skin-toned card that hides a marker
+_DISTRACTOR_BGR = [(190, 110, 40), (215, 120, 60), (40, 40, 200), (40, 170, 60), (30, 150, 220)]  # blue-ish x2, red, green, orange
+
+
+def default_sim_calibration() -> Calibration:
+    """The simulated rig camera: 1280x720, fx = fy = 1000 px, k1 = -0.1, linkage plane ~280 mm away, tilted ~16°.
+
+    The plane origin (J1) sits left of centre so that the whole stroke (θ1 0..37°, x 0..91 mm, y -5..60 mm) and
+    the stand are in view, with the linkage centre near the optical axis.
+    """
+    w, h = SIM_IMAGE_SIZE
+    K = np.array([[1000.0, 0.0, 641.5], [0.0, 1000.0, 358.0], [0.0, 0.0, 1.0]])
+    dist = np.array([-0.10, 0.05, 0.0005, -0.0003, 0.0])
+    # Tilt: 14° about the camera x axis, 8° about y (≈16° between the plane normal and the optical axis).
+    R = cv2.Rodrigues(np.array([np.radians(14.0), 0.0, 0.0]))[0] @ cv2.Rodrigues(np.array([0.0, np.radians(8.0), 0.0]))[0]
+    centre_mm = np.array([45.0, 27.0, 0.0])
+    tvec = np.array([0.0, 0.0, 280.0]) - R @ centre_mm        # the linkage centre on the optical axis at 280 mm
+    rvec = cv2.Rodrigues(R)[0].reshape(3)
+    return Calibration(K, dist, (w, h), rms_px=0.0, plane=PlanePose(rvec, tvec, 0.0), board=None,
+                       quality={"note": "simulated camera: exact by construction"}, source="sim://camera")
+
+
+@dataclass
+class RenderConditions:
+    """What the synthetic camera sees besides the linkage. Lengths in plane mm, image quantities in pixels."""
+
+    noise_sigma: float = 0.0            # Gaussian sensor noise, DN (0..255 scale)
+    blur_px: float = 0.0                # motion-blur length in pixels (0: none)
+    blur_angle_deg: float = 0.0         # motion-blur direction in the image
+    illumination: float = 1.0           # overall gain
+    gradient: float = 0.25              # illumination falls by this fraction across the image
+    gradient_angle_deg: float = 30.0    # direction in which it falls
+    distractors: int = 0                # number of distractor blobs (blue-ish and other colours) off the linkage
+    occlude: list[str] = field(default_factory=list)   # marker names hidden behind an occluder
+    marker_diameter_mm: float = 6.0
+    link_width_mm: float = 7.0
+    clink_width_mm: float = 2.5
+    pivot_diameter_mm: float = 3.0
+
+    def __post_init__(self) -> None:
+        bad = [n for n in self.occlude if n not in MARKER_NAMES]
+        if bad:
+            raise VisionError(f"occlude: unknown marker {bad[0]!r}; expected one of {', '.join(MARKER_NAMES)}")
+        for key in ("noise_sigma", "blur_px", "marker_diameter_mm", "link_width_mm", "clink_width_mm",
+                    "pivot_diameter_mm", "illumination", "distractors"):
+            value = getattr(self, key)
+            if not np.isfinite(value) or value < 0:
+                raise VisionError(f"render condition {key} = {value!r} must be a finite number >= 0")
+        if self.marker_diameter_mm <= 0:
+            raise VisionError(f"marker_diameter_mm = {self.marker_diameter_mm!r} must be > 0")
+
+
+@dataclass
+class Frame:
+    """One rendered frame with its ground truth."""
+
+    image: np.ndarray                       # H x W x 3 uint8 BGR
+    markers_px: dict[str, tuple[float, float]]   # true image position of each disc centre (distorted pixels)
+    visible: dict[str, bool]
+    theta_rad: tuple[float, float, float]
+    points_mm: dict[str, np.ndarray]        # every joint and pivot in the plane (mm)
+
+
+def linkage_points(design: Design, theta1: float, theta2: float, theta3: float) -> dict[str, np.ndarray]:
+    """Joints and pivots (mm, model frame) for explicit joint angles (rad): links from the design, no loop closure."""
+    def e(a):
+        return np.array([np.cos(a), np.sin(a)])
+    p1, p2, p3, p4 = np.radians([design.phi1, design.phi2, design.phi3, design.phi4])
+    j1 = np.zeros(2)
+    j2 = design.l1 * e(theta1)
+    j3 = j2 + design.l2 * e(theta2)
+    tip = j3 + design.l3 * e(theta3)
+    return {"J1": j1, "J2": j2, "J3": j3, "TIP": tip,
+            "C1A": design.d1 * e(np.pi / 2 - p1),
+            "C1B": j2 + design.d2 * e(theta2 - p2 - np.pi / 2),
+            "C2A": j2 + design.d3 * e(theta1 - p3 + np.pi / 2),
+            "C2B": j3 + design.d4 * e(theta3 - p4 - np.pi / 2)}
+
+
+def _stadium(a, b, half_width, n_arc=10) -> np.ndarray:
+    """Outline (N, 2) of a bar with rounded ends from a to b (plane mm)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    d = b - a
+    ang = np.arctan2(d[1], d[0])
+    t = np.linspace(-np.pi / 2, np.pi / 2, n_arc)
+    end_b = b + half_width * np.column_stack([np.cos(ang + t), np.sin(ang + t)])
+    end_a = a + half_width * np.column_stack([np.cos(ang + np.pi + t), np.sin(ang + np.pi + t)])
+    return np.vstack([end_b, end_a])
+
+
+def _circle(c, r, n=24) -> np.ndarray:
+    t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    return np.asarray(c, float) + r * np.column_stack([np.cos(t), np.sin(t)])
+
+
+class Renderer:
+    """Draws frames of the linkage (see the module docstring). Deterministic under ``seed`` for a call sequence."""
+
+    def __init__(self, calibration: Calibration, design: Design, conditions: RenderConditions | None = None,
+                 seed: int = 0):
+        if calibration.plane is None:
+            raise CalibrationError(f"{calibration.source or 'calibration'}: the renderer needs a linkage-plane pose")
+        self.calibration = calibration
+        self.design = design
+        self.conditions = conditions or RenderConditions()
+        self.rng = np.random.default_rng(seed)
+        self.width, self.height = (int(v) for v in calibration.image_size)
+        self._plane_map = self._pixel_to_plane_map()
+        self._illum = self._illumination_field()
+        self._background = self._draw_static()
+        self._noise_bank = self._make_noise_bank()
+        self._blur_kernel = self._make_blur_kernel()
+
+    # -- static parts ---------------------------------------------------------------------------------------
+    def _pixel_to_plane_map(self) -> np.ndarray:
+        """Plane mm of every pixel centre, H x W x 2 float32 (cached per calibration: it takes about a second)."""
+        cal = self.calibration
+        key = b"".join(np.ascontiguousarray(np.asarray(a, np.float64)).tobytes() for a in
+                       (cal.camera_matrix, cal.dist_coeffs, cal.plane.rvec, cal.plane.tvec, cal.image_size))
+        if key not in _PLANE_MAP_CACHE:
+            xs, ys = np.meshgrid(np.arange(self.width, dtype=np.float64), np.arange(self.height, dtype=np.float64))
+            px = np.column_stack([xs.ravel(), ys.ravel()])
+            _PLANE_MAP_CACHE.clear()        # one camera at a time is the usual case; keeps memory bounded
+            _PLANE_MAP_CACHE[key] = cal.pixel_to_plane(px).reshape(self.height, self.width, 2).astype(np.float32)
+        return _PLANE_MAP_CACHE[key]
+
+    def _illumination_field(self) -> np.ndarray:
+        c = self.conditions
+        ys, xs = np.mgrid[0:self.height, 0:self.width].astype(np.float32)
+        a = np.radians(c.gradient_angle_deg)
+        u = (xs - self.width / 2) * np.cos(a) + (ys - self.height / 2) * np.sin(a)
+        u /= (abs(self.width * np.cos(a)) + abs(self.height * np.sin(a))) / 2 + 1e-9
+        r2 = ((xs - self.width / 2) ** 2 + (ys - self.height / 2) ** 2) / (self.width / 2) ** 2
+        return (c.illumination * (1.0 - 0.5 * c.gradient * u) * (1.0 - 0.08 * r2)).astype(np.float32)
+
+    def _project(self, plane_mm: np.ndarray) -> np.ndarray:
+        return self.calibration.plane_to_pixel(plane_mm)
+
+    def _fill(self, img: np.ndarray, outline_mm: np.ndarray, bgr) -> None:
+        """Fill a plane polygon, projected, anti-aliased; colour scaled by the illumination at its centre."""
+        pts = self._project(outline_mm)
+        cx, cy = np.clip(pts.mean(axis=0), 0, [self.width - 1, self.height - 1]).astype(int)
+        g = float(self._illum[cy, cx])
+        colour = tuple(float(min(255.0, v * g)) for v in bgr)
+        cv2.fillPoly(img, [np.round(pts * 16).astype(np.int32)], colour, cv2.LINE_AA, 4)
+
+    def _draw_static(self) -> np.ndarray:
+        c = self.conditions
+        rng = np.random.default_rng(self.rng.integers(1 << 31))
+        base = np.empty((self.height, self.width, 3), np.float32)
+        base[:] = _BACKDROP_BGR
+        # A little low-frequency texture so the backdrop is not flat.
+        tex = cv2.resize(rng.normal(0, 6, (self.height // 40 + 1, self.width // 40 + 1)).astype(np.float32),
+                         (self.width, self.height), interpolation=cv2.INTER_CUBIC)
+        base += tex[..., None]
+        base *= self._illum[..., None]
+        img = np.clip(base, 0, 255).astype(np.uint8)
+        # The stand: a plate that holds J1 and C1A (the ground link), and a post down to the table.
+        self._fill(img, np.array([[-55.0, -14.0], [8.0, -14.0], [12.0, 20.0], [-55.0, 20.0]]), _STAND_BGR)
+        self._fill(img, np.array([[-45.0, 20.0], [-25.0, 20.0], [-25.0, 160.0], [-45.0, 160.0]]), _STAND_BGR)
+        self._fill(img, _stadium([0, 0], self.design.d1 * np.array([np.sin(np.radians(self.design.phi1)),
+                                                                     np.cos(np.radians(self.design.phi1))]),
+                                 c.link_width_mm / 2), _LINK_BGR)
+        if c.distractors:
+            self._draw_distractors(img, rng)
+        return img
+
+    def _swept_markers_mm(self) -> np.ndarray:
+        """Marker positions over the whole stroke and some more (for keeping distractors off the linkage)."""
+        from rig.model._kinematics import forward
+        th = np.radians(np.linspace(-5.0, max(40.0, self.design.theta1_end + 5), 60))
+        pose = forward(self.design, th, check=False)
+        pts = np.concatenate([pose.points[n] for n in MARKER_NAMES + ("C1B", "C2A", "C2B")])
+        return pts[np.all(np.isfinite(pts), axis=1)]
+
+    def _draw_distractors(self, img: np.ndarray, rng: np.random.Generator) -> None:
+        """Blobs of marker-like and other colours in the plane, kept clear of the linkage's swept area."""
+        c = self.conditions
+        swept = self._swept_markers_mm()
+        placed = 0
+        for _ in range(2000):
+            if placed >= c.distractors:
+                break
+            p = np.array([rng.uniform(-60, 130), rng.uniform(-40, 95)])
+            r = c.marker_diameter_mm / 2 * rng.uniform(0.6, 1.6)
+            if np.min(np.hypot(*(swept - p).T)) < r + c.marker_diameter_mm + c.link_width_mm:
+                continue
+            px = self._project(p[None])[0]
+            if not (20 <= px[0] < self.width - 20 and 20 <= px[1] < self.height - 20):
+                continue
+            colour = _DISTRACTOR_BGR[placed % len(_DISTRACTOR_BGR)]
+            shape = _circle(p, r, 32) if placed % 3 else _stadium(p - [r, 0], p + [r, 0], r * 0.6)
+            self._fill(img, shape, colour)
+            placed += 1
+
+    def _make_noise_bank(self, n: int = 3, pad: int = 64):
+        if self.conditions.noise_sigma <= 0:
+            return None
+        rng = np.random.default_rng(self.rng.integers(1 << 31))
+        bank = []
+        for _ in range(n):
+            z = rng.normal(0.0, self.conditions.noise_sigma, (self.height + pad, self.width + pad, 3))
+            z = np.round(z)
+            bank.append((np.clip(z, 0, 255).astype(np.uint8), np.clip(-z, 0, 255).astype(np.uint8)))
+        return bank, pad
+
+    def _make_blur_kernel(self):
+        L = self.conditions.blur_px
+        if L < 0.5:
+            return None
+        n = int(np.ceil(L)) | 1
+        k = np.zeros((n, n), np.float32)
+        a = np.radians(self.conditions.blur_angle_deg)
+        # A symmetric line of length L through the centre, drawn with fine samples (anti-aliased).
+        for s in np.linspace(-L / 2, L / 2, 8 * n):
+            x, y = (n - 1) / 2 + s * np.cos(a), (n - 1) / 2 + s * np.sin(a)
+            x0, y0 = int(np.floor(x)), int(np.floor(y))
+            fx, fy = x - x0, y - y0
+            for dx, dy, wgt in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)), (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
+                if 0 <= x0 + dx < n and 0 <= y0 + dy < n:
+                    k[y0 + dy, x0 + dx] += wgt
+        k = 0.5 * (k + k[::-1, ::-1])      # exactly point-symmetric: blur never moves a centroid
+        return k / k.sum()
+
+    # -- per frame -------------------------------------------------------------------------------------------
+    def render(self, theta1: float, theta2: float, theta3: float) -> Frame:
+        """A frame of the linkage at explicit joint angles (rad)."""
+        c = self.conditions
+        pts = linkage_points(self.design, float(theta1), float(theta2), float(theta3))
+        img = self._background.copy()
+        lw, cw = c.link_width_mm / 2, c.clink_width_mm / 2
+        shapes = [
+            (_stadium(pts["C1A"], pts["C1B"], cw), _CLINK_BGR),
+            (_stadium(pts["C2A"], pts["C2B"], cw), _CLINK_BGR),
+            (_stadium(pts["J1"], pts["J2"], lw), _LINK_BGR),
+            (_stadium(pts["J2"], pts["C2A"], lw * 0.8), _LINK_BGR),
+            (_stadium(pts["J2"], pts["J3"], lw * 0.9), _LINK_BGR),
+            (_stadium(pts["J2"], pts["C1B"], lw * 0.7), _LINK_BGR),
+            (_stadium(pts["J3"], pts["TIP"], lw * 0.8), _LINK_BGR),
+            (_stadium(pts["J3"], pts["C2B"], lw * 0.7), _LINK_BGR),
+        ] + [(_circle(pts[n], c.pivot_diameter_mm / 2, 12), _PIVOT_BGR) for n in ("C1A", "C1B", "C2A", "C2B")]
+        # One projection call for every outline of the frame.
+        sizes = [len(s) for s, _ in shapes]
+        all_px = self._project(np.vstack([s for s, _ in shapes]))
+        marker_px = self._project(np.array([pts[n] for n in MARKER_NAMES]))
+        lo = np.floor(np.vstack([all_px, marker_px]).min(axis=0)).astype(int) - 4
+        hi = np.ceil(np.vstack([all_px, marker_px]).max(axis=0)).astype(int) + 5
+        cx, cy = np.clip(marker_px.mean(axis=0), 0, [self.width - 1, self.height - 1]).astype(int)
+        g = float(self._illum[cy, cx])
+        start = 0
+        for (_, bgr), n in zip(shapes, sizes):
+            poly = np.round(all_px[start:start + n] * 16).astype(np.int32)
+            cv2.fillPoly(img, [poly], tuple(min(255.0, v * g) for v in bgr), cv2.LINE_AA, 4)
+            start += n
+        visible = {}
+        for name, (u, v) in zip(MARKER_NAMES, marker_px):
+            inside = 0 <= u < self.width and 0 <= v < self.height
+            visible[name] = bool(inside and name not in c.occlude)
+            self._draw_disc(img, pts[name], c.marker_diameter_mm / 2, (u, v), _MARKER_BGR)
+        for name in c.occlude:
+            # A card in front of the marker (drawn last, so the marker is fully hidden).
+            p = pts[name]
+            card = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]]) * (c.marker_diameter_mm * 0.9) + p
+            self._fill(img, card, _OCCLUDER_BGR)
+        if self._blur_kernel is not None:
+            x0, y0 = np.maximum(lo, 0)
+            x1, y1 = np.minimum(hi, [self.width, self.height])
+            if x1 > x0 and y1 > y0:
+                roi = img[y0:y1, x0:x1]
+                roi[:] = cv2.filter2D(roi, -1, self._blur_kernel, borderType=cv2.BORDER_REPLICATE)
+        if self._noise_bank is not None:
+            bank, pad = self._noise_bank
+            pos, neg = bank[int(self.rng.integers(len(bank)))]
+            oy, ox = (int(v) for v in self.rng.integers(0, pad, 2))
+            sl = np.s_[oy:oy + self.height, ox:ox + self.width]
+            cv2.add(img, pos[sl], dst=img)
+            cv2.subtract(img, neg[sl], dst=img)
+        truth = {n: (float(u), float(v)) for n, (u, v) in zip(MARKER_NAMES, marker_px)}
+        return Frame(img, truth, visible, (float(theta1), float(theta2), float(theta3)), pts)
+
+    def render_theta1(self, theta1: float) -> Frame:
+        """A frame at the model's pose for joint-1 angle ``theta1`` (rad)."""
+        from rig.model._kinematics import forward
+        pose = forward(self.design, np.array([theta1]))
+        return self.render(float(pose.theta1[0]), float(pose.theta2[0]), float(pose.theta3[0]))
+
+    def _draw_disc(self, img: np.ndarray, centre_mm, radius_mm: float, centre_px, bgr) -> None:
+        """Blend a plane disc with analytic coverage (signed distance to its edge, in local pixels)."""
+        # ROI from the projected disc: generous bound from a coarse outline.
+        outline = self._project(_circle(centre_mm, radius_mm * 1.05, 8))
+        x0, y0 = np.floor(outline.min(axis=0)).astype(int) - 2
+        x1, y1 = np.ceil(outline.max(axis=0)).astype(int) + 3
+        x0, y0 = max(x0, 0), max(y0, 0)
+        x1, y1 = min(x1, self.width), min(y1, self.height)
+        if x1 - x0 < 3 or y1 - y0 < 3:
+            return
+        P = self._plane_map[y0:y1, x0:x1]
+        dx = P[..., 0] - np.float32(centre_mm[0])
+        dy = P[..., 1] - np.float32(centre_mm[1])
+        dist = np.sqrt(dx * dx + dy * dy)
+        gy, gx = np.gradient(dist)
+        scale = np.sqrt(gx * gx + gy * gy)           # mm per pixel along the radius
+        np.maximum(scale, 1e-6, out=scale)
+        cover = np.clip(0.5 + (radius_mm - dist) / scale, 0.0, 1.0)[..., None]
+        colour = np.asarray(bgr, np.float32) * self._illum[y0:y1, x0:x1, None]
+        roi = img[y0:y1, x0:x1]
+        roi[:] = np.clip(roi * (1.0 - cover) + colour * cover + 0.5, 0, 255).astype(np.uint8)
