@@ -1,0 +1,270 @@
+"""Dataset writer: manifest (atomic), lossless frames (encoded off the acquisition thread), crash-safe tables.
+
+Tables are buffered in memory and flushed as *closed* Parquet part files (every ``flush_rows`` rows or
+``flush_interval_s`` seconds), so a ``kill -9`` leaves a readable dataset up to the last flush; ``close`` merges the
+parts into one file per table. Every file is written to a temporary name and renamed, so no reader ever sees a
+half-written file. All writes go through one ``write_bytes(path, data)`` hook (tests inject a full disk there).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import errno
+import io
+import json
+import os
+import threading
+import time
+import uuid
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from rig.data._schema import (FRAMES_DIR, MANIFEST, SCHEMA, SCHEMA_VERSION, STATUSES, TABLE_KEYS, TABLES,
+                              TABLES_DIR)
+from rig.errors import DatasetError
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file and a rename (readers never see half a file)."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb") as fh:
+        fh.write(data)
+    os.replace(tmp, path)
+
+
+def utc_now_iso() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="milliseconds")
+
+
+def table_frame(name: str, rows: list[dict]) -> pd.DataFrame:
+    """Rows → DataFrame with exactly the schema's columns and dtypes (missing values become NaN / <NA>)."""
+    columns = TABLES[name]
+    df = pd.DataFrame.from_records(rows, columns=list(columns))
+    for col, (dtype, _) in columns.items():
+        if dtype == "string":
+            df[col] = df[col].astype("string")
+        elif dtype == "int64":
+            df[col] = pd.to_numeric(df[col], errors="coerce").fillna(-1).astype("int64")
+        else:
+            df[col] = pd.to_numeric(df[col], errors="coerce").astype("float64")
+    return df
+
+
+def _parquet_bytes(df: pd.DataFrame) -> bytes:
+    buf = io.BytesIO()
+    pq.write_table(pa.Table.from_pandas(df, preserve_index=False), buf, compression="zstd")
+    return buf.getvalue()
+
+
+def _write_failure(exc: BaseException, what: str) -> DatasetError:
+    if isinstance(exc, OSError) and exc.errno == errno.ENOSPC:
+        return DatasetError(f"cannot write {what}: no space left on device; free disk space or record with "
+                            "--out on another disk")
+    return DatasetError(f"cannot write {what}: {exc}")
+
+
+class DatasetWriter:
+    """Write one dataset directory. Call :meth:`add_frame` / :meth:`add_telemetry` / :meth:`add_event` while
+    running, :meth:`raise_if_failed` to learn about a failed background write, and :meth:`close` exactly once."""
+
+    def __init__(self, path: str | Path, manifest: dict, *, flush_rows: int = 600, flush_interval_s: float = 1.0,
+                 png_compression: int = 0, image_workers: int = 2, max_pending_images: int = 240,
+                 write_bytes=atomic_write_bytes) -> None:
+        self.path = Path(path)
+        if self.path.exists() and any(self.path.iterdir()):
+            raise DatasetError(f"{self.path}: output directory exists and is not empty; choose another --out")
+        for sub in (FRAMES_DIR, *(f"{TABLES_DIR}/{t}" for t in TABLES)):
+            (self.path / sub).mkdir(parents=True, exist_ok=True)
+        self._write_bytes = write_bytes
+        self._flush_rows = int(flush_rows)
+        self._flush_interval_s = float(flush_interval_s)
+        # PNG level 0 without filtering is ~4 ms a 720p frame (level 1+ is 30-90 ms here): live recording stays
+        # lossless and cheap; a higher level trades CPU for a ~2x smaller file.
+        self._png_params = [int(__import__("cv2").IMWRITE_PNG_COMPRESSION), int(png_compression)]
+        if png_compression == 0:
+            import cv2
+            self._png_params += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
+        self._pool = ThreadPoolExecutor(max_workers=max(1, image_workers), thread_name_prefix="rig-frames")
+        self._pending: deque[Future] = deque()
+        self._max_pending = int(max_pending_images)
+        self._buffers: dict[str, list[dict]] = {t: [] for t in TABLES}
+        self._parts: dict[str, int] = {t: 0 for t in TABLES}
+        self._rows: dict[str, int] = {t: 0 for t in TABLES}
+        self._last_flush = time.monotonic()
+        self._failure: DatasetError | None = None
+        self._lock = threading.Lock()
+        self._closed = False
+        self.images_written = 0
+        self.image_bytes = 0
+        self.manifest = {
+            "schema": SCHEMA, "schema_version": SCHEMA_VERSION, "uid": str(uuid.uuid4()),
+            "start_time": utc_now_iso(), "end_time": None, "status": "running", "reason": "", **manifest,
+        }
+        self._write_manifest()
+
+    # -- while running ---------------------------------------------------------------------------------------
+    def add_frame(self, row: dict, image: np.ndarray | None) -> None:
+        """Queue the frame image for lossless encoding (off this thread) and buffer its table row."""
+        self._check_open()
+        if image is not None:
+            rel = f"{FRAMES_DIR}/{int(row['frame']):06d}.png"
+            row = {**row, "image": rel}
+            self._prune(block=len(self._pending) >= self._max_pending)
+            self._pending.append(self._pool.submit(self._encode_and_write, self.path / rel, image))
+        self._add("frames", row)
+
+    def add_telemetry(self, rows: list[dict]) -> None:
+        self._check_open()
+        for row in rows:
+            self._add("telemetry", row)
+
+    def add_event(self, t_s: float, kind: str, detail: str = "") -> None:
+        self._check_open()
+        self._add("events", {"t_s": t_s, "kind": kind, "detail": detail})
+
+    def update_manifest(self, **fields) -> None:
+        """Merge ``fields`` into the manifest and rewrite it atomically."""
+        self.manifest.update(fields)
+        self._write_manifest()
+
+    def raise_if_failed(self) -> None:
+        """Raise the first background write failure (e.g. a full disk) as a :class:`DatasetError`."""
+        self._prune(block=False)
+        if self._failure is not None:
+            raise self._failure
+
+    @property
+    def failed(self) -> DatasetError | None:
+        return self._failure
+
+    def flush(self) -> None:
+        """Write every buffered table as a closed part file."""
+        for name in TABLES:
+            self._flush_table(name)
+        self._last_flush = time.monotonic()
+
+    @property
+    def pending_images(self) -> int:
+        return sum(1 for f in self._pending if not f.done())
+
+    # -- closing ---------------------------------------------------------------------------------------------
+    def close(self, status: str, reason: str = "", **manifest_fields) -> dict:
+        """Finish writing frames, merge the part files, write the final manifest. Returns the manifest.
+
+        Best effort after a failure: whatever can still be written is written; the manifest says what happened.
+        """
+        if status not in STATUSES[1:]:
+            raise ValueError(f"status {status!r} must be one of {STATUSES[1:]}")
+        if self._closed:
+            return self.manifest
+        self._closed = True
+        self._pool.shutdown(wait=True)
+        self._prune(block=False)
+        problems = []
+        try:
+            self.flush()
+            for name in TABLES:
+                self._merge(name)
+        except DatasetError as exc:
+            problems.append(str(exc))
+        except OSError as exc:
+            problems.append(str(_write_failure(exc, "the tables")))
+        if self._failure is not None and str(self._failure) not in problems:
+            problems.insert(0, str(self._failure))
+        if problems and status == "complete":
+            status, reason = "failed", problems[0]
+        self.manifest.update(manifest_fields)
+        self.manifest.update(status=status, reason=reason, end_time=utc_now_iso(), write_problems=problems,
+                             counts={**self.manifest.get("counts", {}), **{f"{t}_rows": n for t, n in self._rows.items()},
+                                     "images_written": self.images_written, "image_bytes": self.image_bytes})
+        try:
+            self._write_manifest()
+        except DatasetError:
+            pass  # disk full: the manifest stays "running" and the reader reports the dataset incomplete
+        return self.manifest
+
+    # -- internals -------------------------------------------------------------------------------------------
+    def _check_open(self) -> None:
+        if self._closed:
+            raise DatasetError(f"{self.path}: dataset writer already closed")
+
+    def _add(self, name: str, row: dict) -> None:
+        self._buffers[name].append(row)
+        self._rows[name] += 1
+        if (len(self._buffers[name]) >= self._flush_rows
+                or time.monotonic() - self._last_flush >= self._flush_interval_s):
+            self.flush()
+
+    def _encode_and_write(self, path: Path, image: np.ndarray) -> None:
+        import cv2
+        ok, buf = cv2.imencode(".png", image, self._png_params)
+        if not ok:
+            raise DatasetError(f"cannot encode frame {path.name} (shape {image.shape})")
+        self._write_bytes(path, buf.tobytes())
+        with self._lock:
+            self.images_written += 1
+            self.image_bytes += len(buf)
+
+    def _prune(self, block: bool) -> None:
+        while self._pending and (self._pending[0].done() or block):
+            fut = self._pending.popleft()
+            block = False
+            exc = fut.exception()
+            if exc is not None and self._failure is None:
+                self._failure = exc if isinstance(exc, DatasetError) else _write_failure(exc, "frame images")
+
+    def _flush_table(self, name: str) -> None:
+        rows = self._buffers[name]
+        if not rows:
+            return
+        data = _parquet_bytes(table_frame(name, rows))
+        part = self.path / TABLES_DIR / name / f"part-{self._parts[name]:06d}.parquet"
+        try:
+            self._write_bytes(part, data)
+        except OSError as exc:
+            failure = _write_failure(exc, f"table {name}")
+            self._failure = self._failure or failure
+            raise failure from None
+        self._parts[name] += 1
+        self._buffers[name] = []
+
+    def _merge(self, name: str) -> None:
+        parts = sorted((self.path / TABLES_DIR / name).glob("part-*.parquet"))
+        frames = [pd.read_parquet(p) for p in parts]
+        df = pd.concat(frames, ignore_index=True) if frames else table_frame(name, [])
+        key = TABLE_KEYS[name]
+        if key is not None:
+            df = df.sort_values(key, kind="stable").drop_duplicates(key, keep="last")
+        self._write_bytes(self.path / TABLES_DIR / f"{name}.parquet", _parquet_bytes(df))
+        for p in parts:  # the merged file holds them now
+            p.unlink()
+        (self.path / TABLES_DIR / name).rmdir()
+
+    def _write_manifest(self) -> None:
+        data = (json.dumps(_jsonable(self.manifest), indent=2, allow_nan=False) + "\n").encode()
+        try:
+            self._write_bytes(self.path / MANIFEST, data)
+        except OSError as exc:
+            raise _write_failure(exc, "the manifest") from None
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        return _jsonable(obj.item())
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
