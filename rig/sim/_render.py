@@ -75,7 +75,7 @@ class RenderConditions:
     distractors: int = 0                # number of distractor blobs (blue-ish and other colours) off the linkage
     occlude: list[str] = field(default_factory=list)   # marker names hidden behind an occluder
     marker_diameter_mm: float = 6.0
-    link_width_mm: float = 7.0
+    link_width_mm: float = 9.0          # wider than the markers: a sticker sits fully on its link
     clink_width_mm: float = 2.5
     pivot_diameter_mm: float = 3.0
 
@@ -275,11 +275,11 @@ class Renderer:
             (_stadium(pts["C1A"], pts["C1B"], cw), _CLINK_BGR),
             (_stadium(pts["C2A"], pts["C2B"], cw), _CLINK_BGR),
             (_stadium(pts["J1"], pts["J2"], lw), _LINK_BGR),
-            (_stadium(pts["J2"], pts["C2A"], lw * 0.8), _LINK_BGR),
-            (_stadium(pts["J2"], pts["J3"], lw * 0.9), _LINK_BGR),
-            (_stadium(pts["J2"], pts["C1B"], lw * 0.7), _LINK_BGR),
-            (_stadium(pts["J3"], pts["TIP"], lw * 0.8), _LINK_BGR),
-            (_stadium(pts["J3"], pts["C2B"], lw * 0.7), _LINK_BGR),
+            (_stadium(pts["J2"], pts["C2A"], lw * 0.6), _LINK_BGR),
+            (_stadium(pts["J2"], pts["J3"], lw), _LINK_BGR),
+            (_stadium(pts["J2"], pts["C1B"], lw * 0.6), _LINK_BGR),
+            (_stadium(pts["J3"], pts["TIP"], lw), _LINK_BGR),
+            (_stadium(pts["J3"], pts["C2B"], lw * 0.6), _LINK_BGR),
         ] + [(_circle(pts[n], c.pivot_diameter_mm / 2, 12), _PIVOT_BGR) for n in ("C1A", "C1B", "C2A", "C2B")]
         # One projection call for every outline of the frame.
         sizes = [len(s) for s, _ in shapes]

@@ -1,0 +1,118 @@
+"""Blue blobs: a coarse full-frame search, and the subpixel centroid of one blob inside a small window.
+
+The centroid is the moment of a weight that is *linear in the marker's coverage* of each pixel: the pixel colour
+projected on the marker's chroma axis (grey removed), rescaled so that the surroundings read 0 and the marker 1.
+An anti-aliased edge pixel half covered by the marker then weighs 0.5, which makes the moments subpixel-exact;
+noise enters linearly (zero mean), so it adds scatter, not bias.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from rig.vision._config import MarkerConfig
+
+_K3 = np.ones((3, 3), np.uint8)
+
+
+@dataclass(frozen=True)
+class Blob:
+    """One marker-coloured blob: centroid (distorted image px), size, shape and contrast."""
+
+    x: float
+    y: float
+    diameter_px: float
+    aspect: float
+    contrast: float
+    area_px: float
+
+
+def _hsv_mask(bgr: np.ndarray, cfg: MarkerConfig) -> np.ndarray:
+    hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)
+    return cv2.inRange(hsv, (cfg.hue_lo, cfg.sat_min, cfg.val_min), (cfg.hue_hi, 255, 255))
+
+
+def coarse_windows(image: np.ndarray, cfg: MarkerConfig) -> list[tuple[int, int, int, int]]:
+    """Windows (x0, y0, x1, y1) around every marker-coloured component of a decimated copy of the frame."""
+    s = cfg.step
+    small = np.ascontiguousarray(image[::s, ::s]) if s > 1 else image
+    mask = _hsv_mask(small, cfg)
+    n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    h, w = image.shape[:2]
+    pad = s + 4
+    out = []
+    for i in range(1, n):
+        x, y, bw, bh, area = (int(v) for v in stats[i])
+        size = max(bw, bh) * s
+        if size < cfg.min_diameter_px * 0.5 or size > cfg.max_diameter_px * 1.5 + 2 * s:
+            continue
+        out.append((max(0, x * s - pad), max(0, y * s - pad), min(w, (x + bw) * s + pad), min(h, (y + bh) * s + pad)))
+    return out
+
+
+def refine_blob(image: np.ndarray, window: tuple[int, int, int, int], cfg: MarkerConfig, axis: np.ndarray,
+                near: tuple[float, float] | None = None) -> Blob | None:
+    """The marker blob in ``window`` (the one nearest ``near``, else the largest), or None if none passes."""
+    x0, y0, x1, y1 = window
+    roi = image[y0:y1, x0:x1]
+    if roi.shape[0] < 4 or roi.shape[1] < 4:
+        return None
+    mask = _hsv_mask(roi, cfg)
+    n, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n < 2:
+        return None
+    if near is not None:
+        d = np.hypot(cents[1:, 0] + x0 - near[0], cents[1:, 1] + y0 - near[1])
+        k = int(np.argmin(d)) + 1
+    else:
+        k = int(np.argmax(stats[1:, cv2.CC_STAT_AREA])) + 1
+    bx, by, bw, bh, area = (int(v) for v in stats[k])
+    diameter = 0.5 * (bw + bh)
+    aspect = max(bw, bh) / max(1, min(bw, bh))
+    fill = area / (np.pi / 4 * bw * bh)
+    if not (cfg.min_diameter_px <= diameter <= cfg.max_diameter_px) or aspect > cfg.max_aspect or fill < cfg.min_fill:
+        return None
+    # The ring used for the background level must fit in the window; otherwise let the caller widen it.
+    if bx < 3 or by < 3 or bx + bw > roi.shape[1] - 3 or by + bh > roi.shape[0] - 3:
+        return None
+    comp = (labels == k).astype(np.uint8)
+    support = cv2.dilate(comp, _K3)                       # every partly covered pixel
+    outer = cv2.dilate(support, _K3, iterations=2)
+    ring = (outer > support)
+    core = cv2.erode(comp, _K3).astype(bool)
+    if not core.any():
+        core = comp.astype(bool)
+    c = roi.reshape(-1, 3).astype(np.float32) @ axis
+    c = c.reshape(roi.shape[:2])
+    c_bg = float(np.median(c[ring]))
+    c_fg = float(np.median(c[core]))
+    contrast = c_fg - c_bg
+    if contrast <= 1e-3:
+        return None
+    wgt = (c - c_bg) * (support.astype(np.float32) / contrast)
+    total = float(wgt.sum())
+    if total <= 0:
+        return None
+    ys, xs = np.indices(wgt.shape, dtype=np.float32)
+    cx = float((wgt * xs).sum()) / total + x0
+    cy = float((wgt * ys).sum()) / total + y0
+    return Blob(cx, cy, float(diameter), float(aspect), contrast, total)
+
+
+def find_blobs(image: np.ndarray, cfg: MarkerConfig, axis: np.ndarray | None = None) -> list[Blob]:
+    """Every marker-like blob of the frame (full-frame search)."""
+    axis = cfg.chroma_axis() if axis is None else axis
+    blobs = []
+    for win in coarse_windows(image, cfg):
+        b = refine_blob(image, win, cfg, axis)
+        if b is None:        # the blob touched the window edge: try once with a wider window
+            x0, y0, x1, y1 = win
+            m = 8
+            b = refine_blob(image, (max(0, x0 - m), max(0, y0 - m), min(image.shape[1], x1 + m),
+                                    min(image.shape[0], y1 + m)), cfg, axis)
+        if b is not None and not any(abs(b.x - o.x) < 1 and abs(b.y - o.y) < 1 for o in blobs):
+            blobs.append(b)
+    return blobs

@@ -1,0 +1,246 @@
+"""MarkerDetector: frame → named marker positions (px, plane mm) → joint angles, tracking frame to frame.
+
+Full frame: coarse search on a decimated copy, subpixel centroid of each candidate at full resolution, identity
+from the kinematic chain (rig.vision._identify). Once every marker is named, the next frame only searches a
+window around each marker's constant-velocity prediction; any loss, or a chain that no longer fits the link
+lengths, falls back to the full frame in the same call.
+
+Perspective: the centroid of a projected disc is not the projection of its centre (a few hundredths of a pixel
+here). With a calibration the detector removes that offset, computed from the disc's projected outline at the
+measured plane position, so ``markers`` estimates the image of each disc *centre* (what the renderer reports as
+truth). Without a calibration ``markers`` are the raw blob centroids.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from rig.errors import VisionError
+from rig.model._design import Design, load_design
+from rig.model._kinematics import joint_angles_from_points
+from rig.vision._blobs import Blob, find_blobs, refine_blob
+from rig.vision._calibration_file import Calibration
+from rig.vision._config import MarkerConfig
+from rig.vision._identify import NAMES, assign
+
+_OUTLINE = np.column_stack([np.cos(np.linspace(0, 2 * np.pi, 64, endpoint=False)),
+                            np.sin(np.linspace(0, 2 * np.pi, 64, endpoint=False))])
+
+
+@dataclass
+class Detection:
+    """Named markers of one frame, their plane positions and the joint angles they give."""
+
+    markers: dict[str, tuple[float, float]] = field(default_factory=dict)   # px, original (distorted) image
+    missing: list[str] = field(default_factory=list)
+    theta_deg: tuple[float | None, float | None, float | None] = (None, None, None)
+    plane_mm: dict[str, tuple[float, float]] = field(default_factory=dict)
+    flags: list[str] = field(default_factory=list)
+    tracked: bool = False
+    candidates: int = 0                     # marker-coloured blobs considered (full-frame path)
+    contrast: dict[str, float] = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        t1, t2, t3 = self.theta_deg
+        return {"markers": [{"name": n, "x": x, "y": y} for n, (x, y) in self.markers.items()],
+                "missing": list(self.missing), "theta1": t1, "theta2": t2, "theta3": t3,
+                "plane_mm": {n: list(p) for n, p in self.plane_mm.items()}, "flags": list(self.flags),
+                "tracked": self.tracked}
+
+
+@dataclass
+class _Track:
+    pos: dict[str, np.ndarray]
+    vel: dict[str, np.ndarray]
+    diameter: dict[str, float]
+
+
+class MarkerDetector:
+    """Finds and names the J1, J2, J3, TIP markers; see the module docstring. Keeps a track across calls."""
+
+    def __init__(self, calibration: Calibration | None = None, design: Design | None = None,
+                 config: MarkerConfig | None = None):
+        self.calibration = calibration
+        self.design = design if design is not None else load_design()
+        self.config = config or MarkerConfig()
+        self._axis = self.config.chroma_axis()
+        self._lengths = (self.design.l1, self.design.l2, self.design.l3)
+        self._planar = calibration is not None and calibration.plane is not None
+        self._track: _Track | None = None
+        self._j1_locked: np.ndarray | None = None     # uncalibrated: J1's pseudo-mm position once seen
+        self._scale: float | None = None              # uncalibrated: px per (pseudo) mm
+
+    def reset(self) -> None:
+        """Forget the track (next frame is searched in full)."""
+        self._track = None
+        self._j1_locked = None
+        self._scale = None
+
+    # -- public ------------------------------------------------------------------------------------------------
+    def detect(self, image: np.ndarray) -> Detection:
+        """Named markers and angles of one BGR frame (uint8, H x W x 3)."""
+        self._check_image(image)
+        if self._track is not None and len(self._track.pos) == 4:
+            found = self._tracked(image)
+            if found is not None:
+                return self._finish(found, tracked=True, candidates=len(found))
+        blobs = find_blobs(image, self.config, self._axis)
+        found = self._identify(blobs)
+        return self._finish(found, tracked=False, candidates=len(blobs))
+
+    # -- steps -------------------------------------------------------------------------------------------------
+    def _check_image(self, image) -> None:
+        if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+            got = getattr(image, "shape", type(image).__name__)
+            raise VisionError(f"expected an 8-bit BGR image (H x W x 3), got {got}; convert it before detection")
+        if self.calibration is not None:
+            w, h = (int(v) for v in self.calibration.image_size)
+            if image.shape[1] != w or image.shape[0] != h:
+                raise VisionError(f"image is {image.shape[1]}x{image.shape[0]} but the calibration "
+                                  f"({self.calibration.source or 'given'}) is for {w}x{h}; use that camera's calibration")
+
+    def _to_plane(self, px: np.ndarray) -> np.ndarray:
+        if self._planar:
+            return self.calibration.pixel_to_plane(px)
+        return px / (self._scale or 1.0)
+
+    def _identify(self, blobs: list[Blob]) -> dict[str, Blob]:
+        if not blobs:
+            return {}
+        cfg = self.config
+        px = np.array([[b.x, b.y] for b in blobs])
+        predicted, predict_tol = None, 0.0
+        if self._planar:
+            pts = self.calibration.pixel_to_plane(px)
+            tol, j1_prior, j1_tol, sign = cfg.identity_tol_mm, np.zeros(2), cfg.j1_tol_mm, 1.0
+        else:
+            if self._scale is None:
+                self._scale = float(np.median([b.diameter_px for b in blobs])) / cfg.marker_diameter_mm
+            pts = px / self._scale
+            tol = cfg.uncalibrated_tol * float(np.mean(self._lengths))
+            j1_prior, j1_tol, sign = self._j1_locked, cfg.j1_tol_mm, None
+        if self._track is not None:
+            predicted = {n: self._to_plane((p + self._track.vel[n])[None])[0] for n, p in self._track.pos.items()}
+            predict_tol = 3 * tol
+        ids = assign(pts, self._lengths, tol, j1_prior=j1_prior, j1_tol=j1_tol, predicted=predicted,
+                     predict_tol=predict_tol, flexion_sign=sign)
+        return {n: blobs[i] for n, i in ids.items()}
+
+    def _tracked(self, image: np.ndarray) -> dict[str, Blob] | None:
+        cfg, tr = self.config, self._track
+        h, w = image.shape[:2]
+        found = {}
+        for name in NAMES:
+            pred = tr.pos[name] + tr.vel[name]
+            speed = float(np.hypot(*tr.vel[name]))
+            half = tr.diameter[name] / 2 + cfg.track_margin_px + 0.5 * speed
+            x0, y0 = int(pred[0] - half), int(pred[1] - half)
+            x1, y1 = int(pred[0] + half) + 2, int(pred[1] + half) + 2
+            if x0 < 0 or y0 < 0 or x1 > w or y1 > h:
+                return None
+            b = refine_blob(image, (x0, y0, x1, y1), cfg, self._axis, near=(pred[0], pred[1]))
+            if b is None or np.hypot(b.x - pred[0], b.y - pred[1]) > half:
+                return None
+            found[name] = b
+        # The chain must still fit the design (guards against a swap onto a blob that wandered into a window).
+        pts = self._to_plane(np.array([[found[n].x, found[n].y] for n in NAMES]))
+        tol = cfg.identity_tol_mm if self._planar else cfg.uncalibrated_tol * float(np.mean(self._lengths))
+        links = np.hypot(*(pts[1:] - pts[:-1]).T)
+        if np.any(np.abs(links - self._lengths) > tol):
+            return None
+        return found
+
+    def _perspective_offsets(self, plane_pts: np.ndarray) -> np.ndarray:
+        """Centroid of each projected disc minus the projection of its centre (px), for discs at ``plane_pts``."""
+        r = self.config.marker_diameter_mm / 2
+        n = len(plane_pts)
+        outline = (plane_pts[:, None, :] + r * _OUTLINE[None]).reshape(-1, 2)
+        proj = self.calibration.plane_to_pixel(np.vstack([outline, plane_pts]))
+        poly = proj[:-n].reshape(n, -1, 2)
+        centre = proj[-n:]
+        x, y = poly[..., 0] - centre[:, None, 0], poly[..., 1] - centre[:, None, 1]
+        xn, yn = np.roll(x, -1, axis=1), np.roll(y, -1, axis=1)
+        cross = x * yn - xn * y
+        area = cross.sum(axis=1) / 2
+        cx = ((x + xn) * cross).sum(axis=1) / (6 * area)
+        cy = ((y + yn) * cross).sum(axis=1) / (6 * area)
+        return np.column_stack([cx, cy])
+
+    def _finish(self, found: dict[str, Blob], tracked: bool, candidates: int) -> Detection:
+        cfg = self.config
+        names = [n for n in NAMES if n in found]
+        det = Detection(tracked=tracked, candidates=candidates)
+        det.missing = [n for n in NAMES if n not in found]
+        det.flags = [f"missing:{n}" for n in det.missing]
+        if not names:
+            det.flags.append("no_markers")
+            self._track = None
+            return det
+        raw = np.array([[found[n].x, found[n].y] for n in names])
+        px = raw
+        plane = None
+        if self._planar:
+            plane = self.calibration.pixel_to_plane(raw)
+            px = raw - self._perspective_offsets(plane)
+            plane = self.calibration.pixel_to_plane(px)
+        det.markers = {n: (float(x), float(y)) for n, (x, y) in zip(names, px)}
+        det.contrast = {n: found[n].contrast for n in names}
+        if any(found[n].contrast < cfg.min_contrast for n in names):
+            det.flags.append("low_contrast")
+        pts = plane if plane is not None else self._to_plane(raw)
+        pos = dict(zip(names, pts))
+        # Link lengths of consecutive markers that were both found.
+        tol = cfg.link_tol_mm if self._planar else cfg.uncalibrated_tol / 2 * float(np.mean(self._lengths))
+        for k in range(3):
+            a, b = NAMES[k], NAMES[k + 1]
+            if a in pos and b in pos and abs(np.hypot(*(pos[b] - pos[a])) - self._lengths[k]) > tol:
+                det.flags.append("link_length_mismatch")
+                break
+        if plane is not None:
+            det.plane_mm = {n: (float(x), float(y)) for n, (x, y) in zip(names, plane)}
+            det.theta_deg = _angles_deg(pos)
+        self._update_track(found, names, raw, pos)
+        return det
+
+    def _update_track(self, found, names, raw, pos) -> None:
+        old = self._track
+        new = _Track({}, {}, {})
+        for n, p in zip(names, raw):
+            new.pos[n] = p
+            new.vel[n] = (p - old.pos[n]) if old is not None and n in old.pos else np.zeros(2)
+            new.diameter[n] = found[n].diameter_px
+        self._track = new
+        if not self._planar:
+            if "J1" in pos and self._j1_locked is None:
+                self._j1_locked = np.asarray(pos["J1"], float)
+            if len(names) == 4 and self._j1_locked is not None:
+                # Refine the pixel scale from the named chain (links are known lengths).
+                links = np.hypot(*(raw[1:] - raw[:-1]).T)
+                scale = float(links.sum() / sum(self._lengths))
+                self._j1_locked = self._j1_locked * (self._scale / scale)
+                self._scale = scale
+
+
+def _angles_deg(pos: dict[str, np.ndarray]):
+    """θ1..θ3 in degrees from whichever consecutive pairs are present (None where a marker is missing)."""
+    if all(n in pos for n in NAMES):
+        th = joint_angles_from_points(pos)
+        return tuple(float(np.degrees(t)) for t in th)
+
+    def link(a, b):
+        if a in pos and b in pos:
+            d = pos[b] - pos[a]
+            return float(np.arctan2(d[1], d[0]))
+        return None
+    th = [link("J1", "J2"), link("J2", "J3"), link("J3", "TIP")]
+    # Unwrap each link angle next to the previous one (relative joint angles lie in -180..180°); an isolated
+    # link is put in the model's range (-90° .. 270°).
+    for k in range(3):
+        if th[k] is None:
+            continue
+        ref = th[k - 1] if k > 0 and th[k - 1] is not None else np.pi / 2
+        th[k] = ref + (th[k] - ref + np.pi) % (2 * np.pi) - np.pi
+    return tuple(None if t is None else float(np.degrees(t)) for t in th)

@@ -1,0 +1,92 @@
+"""Which blob is J1, J2, J3, TIP: the kinematic chain decides, never the blob order.
+
+Positions are compared in the plane (mm) when there is a calibration, otherwise in "pseudo-mm" (pixels divided by
+the marker's apparent scale, with a relative tolerance). The chain J1 → J2 → J3 → TIP must match the design's link
+lengths l1, l2, l3; J1 is fixed (near the plane origin when calibrated, near its locked position when tracking);
+relative joint angles must be plausible. A marker may be missing: it then costs a fixed penalty larger than any
+gated match, so a present marker is always preferred, but a blob that fits no link is never taken.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+NAMES: tuple[str, ...] = ("J1", "J2", "J3", "TIP")
+_MISSING_COST = 30.0
+
+
+def assign(points: np.ndarray, lengths: tuple[float, float, float], tol: float, *,
+           j1_prior: np.ndarray | None, j1_tol: float, predicted: dict[str, np.ndarray] | None = None,
+           predict_tol: float = 0.0, flexion_sign: float | None = 1.0) -> dict[str, int]:
+    """Best assignment name → index into ``points`` (N, 2); names left out are missing.
+
+    ``tol`` is the link-length tolerance in the units of ``points``; ``flexion_sign`` +1 means relative joint
+    angles lie in (-40°, 175°) (model convention, calibrated), None allows either sense (uncalibrated image).
+    ``predicted`` (from tracking) adds a cost for straying from each marker's predicted position.
+    """
+    n = len(points)
+    sigma = tol / 3.0
+    best = {"cost": np.inf, "ids": {}}
+
+    def rel_ok(prev_dir, d):
+        if prev_dir is None:
+            return True
+        a = np.arctan2(prev_dir[0] * d[1] - prev_dir[1] * d[0], prev_dir @ d)
+        if flexion_sign is None:
+            return abs(a) < np.radians(175)
+        return np.radians(-40) < flexion_sign * a < np.radians(175)
+
+    def pred_cost(name, i):
+        if not predicted or name not in predicted or predict_tol <= 0:
+            return 0.0
+        dd = float(np.hypot(*(points[i] - predicted[name])))
+        return (dd / predict_tol) ** 2 if dd < 3 * predict_tol else np.inf
+
+    def search(k, last_pt, last_k, extra_tol, prev_dir, used, cost, ids):
+        # last_pt: position of the last named marker (index last_k), or of J1's prior when J1 is missing.
+        if cost >= best["cost"]:
+            return
+        if k == 4:
+            best["cost"], best["ids"] = cost, dict(ids)
+            return
+        name = NAMES[k]
+        for i in range(n):
+            if i in used:
+                continue
+            if k == 0:
+                if j1_prior is not None:
+                    r = float(np.hypot(*(points[i] - j1_prior)))
+                    if r > j1_tol:
+                        continue
+                    c = (r / (j1_tol / 3)) ** 2
+                else:
+                    c = 0.0
+                d = None
+            elif last_pt is None:                       # nothing named before: unconstrained
+                c, d = 0.0, None
+            else:
+                d = points[i] - last_pt
+                dist = float(np.hypot(*d))
+                if last_k == k - 1:                      # consecutive: the link length itself
+                    res = dist - lengths[k - 1]
+                    if abs(res) > tol + extra_tol or not rel_ok(prev_dir, d):
+                        continue
+                    c = (res / (sigma + extra_tol / 3)) ** 2
+                else:                                   # a marker in between is missing: only a range
+                    if dist > sum(lengths[last_k:k]) + tol + extra_tol or dist < 0.2 * lengths[k - 1]:
+                        continue
+                    c, d = 0.0, None
+            c += pred_cost(name, i)
+            if not np.isfinite(c):
+                continue
+            ids[name] = i
+            search(k + 1, points[i], k, 0.0, d, used | {i}, cost + c, ids)
+            del ids[name]
+        # This marker missing (J1 missing: its fixed prior stands in for the next link).
+        if k == 0 and j1_prior is not None:
+            search(1, j1_prior, 0, j1_tol, None, used, cost + _MISSING_COST, ids)
+        else:
+            search(k + 1, last_pt, last_k, extra_tol, None, used, cost + _MISSING_COST, ids)
+
+    search(0, None, None, 0.0, None, frozenset(), 0.0, {})
+    return best["ids"]
