@@ -1,0 +1,23 @@
+"""The actuator side of the rig: serial protocol, drivers (real, simavr, in-process sim) and the shared clocks.
+
+    with open_actuator("sim://?lag_ms=30") as act:   # or serial:///dev/ttyACM0, simavr://
+        act.connect()
+        act.move_to(12.5, speed_mm_s=5)
+"""
+
+from rig.hardware._actuator import Actuator, OutOfRangeError
+from rig.hardware._clock import MonotonicClock, VirtualClock
+from rig.hardware._framing import Frame, FrameDecoder, crc16, encode_frame
+from rig.hardware._messages import DeviceEvent, DeviceInfo, Telemetry, fault_names
+from rig.hardware._open import list_ports, open_actuator
+from rig.hardware._protocol_codes import PROTOCOL_VERSION, Command, Event, Fault, Message, State, Status
+from rig.hardware._serial_actuator import HostEvent, SerialActuator
+
+from rig.hardware import _protocol_codes as codes  # `rig.hardware.codes`, as docs/protocol.md says
+
+__all__ = [
+    "Actuator", "OutOfRangeError", "MonotonicClock", "VirtualClock", "Frame", "FrameDecoder", "crc16",
+    "encode_frame", "DeviceEvent", "DeviceInfo", "Telemetry", "fault_names", "list_ports", "open_actuator",
+    "PROTOCOL_VERSION", "Command", "Event", "Fault", "Message", "State", "Status", "HostEvent", "SerialActuator",
+    "codes",
+]

@@ -1,0 +1,135 @@
+"""Camera sources: one interface for an OpenCV device, a video file, an image sequence, and (in rig.sim) the
+synthetic camera. Every frame is timestamped on the rig's one clock (rig.hardware._clock).
+
+``open_camera(spec, clock)``: ``spec`` is a device index (``0``), a video file (``run.mkv``), a printf pattern
+(``frames/%06d.png``, OpenCV's image-sequence reader) or a glob (``frames/*.png``). Sources label themselves
+(``source``: ``opencv://0``, ``file://run.mkv``, ``glob://frames/*.png``), and the label goes into every dataset.
+"""
+
+from __future__ import annotations
+
+import glob as _glob
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from rig.errors import DeviceUnavailable, VisionError
+
+
+@dataclass
+class CameraFrame:
+    """One captured frame: BGR image, capture time on the rig clock, source frame index, frames lost before it."""
+
+    image: np.ndarray
+    t_s: float
+    index: int
+    dropped: int = 0
+    truth: dict | None = field(default=None)   # simulated sources: true angles, stroke, marker pixels
+
+
+class CameraSource:
+    """Base of every camera source. ``read()`` returns the next frame, or None at the end of a finite stream;
+    it raises :class:`DeviceUnavailable` when a live camera is lost."""
+
+    source = "camera://"
+    live = True   # a live camera: frames come at its pace; the end of frames is a failure, not the end of a run
+
+    def read(self) -> CameraFrame | None:
+        raise NotImplementedError
+
+    @property
+    def image_size(self) -> tuple[int, int] | None:
+        """(width, height) if known."""
+        return None
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class OpenCVCamera(CameraSource):
+    """``cv2.VideoCapture`` on a device index, a video file or a printf image-sequence pattern."""
+
+    def __init__(self, spec: int | str, clock, *, width: int | None = None, height: int | None = None,
+                 fps: float | None = None) -> None:
+        import cv2
+        self.clock = clock
+        self.live = isinstance(spec, int)
+        self.source = f"opencv://{spec}" if self.live else f"file://{spec}"
+        if not self.live and "%" not in str(spec) and not Path(spec).exists():
+            raise DeviceUnavailable(f"camera file {spec!r} does not exist; give a device index, a video file, "
+                                    "an image pattern (frames/%06d.png) or a glob (frames/*.png)")
+        self._cap = cv2.VideoCapture(spec)
+        if not self._cap.isOpened():
+            what = f"camera device {spec}" if self.live else f"video/image source {spec!r}"
+            raise DeviceUnavailable(f"cannot open {what}; check it is connected and not used by another program"
+                                    if self.live else f"cannot open {what}; is it a video or image sequence?")
+        if width:
+            self._cap.set(cv2.CAP_PROP_FRAME_WIDTH, width)
+        if height:
+            self._cap.set(cv2.CAP_PROP_FRAME_HEIGHT, height)
+        if fps:
+            self._cap.set(cv2.CAP_PROP_FPS, fps)
+        self._index = 0
+
+    @property
+    def image_size(self):
+        import cv2
+        w, h = int(self._cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(self._cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+        return (w, h) if w and h else None
+
+    def read(self) -> CameraFrame | None:
+        ok, image = self._cap.read()
+        t = self.clock.now()
+        if not ok or image is None:
+            if self.live:
+                raise DeviceUnavailable(f"{self.source}: the camera stopped delivering frames (unplugged?)")
+            return None
+        frame = CameraFrame(image=image, t_s=t, index=self._index)
+        self._index += 1
+        return frame
+
+    def close(self) -> None:
+        self._cap.release()
+
+
+class ImageFolderCamera(CameraSource):
+    """Frames from files matching a glob, in sorted order (a replay camera)."""
+
+    live = False
+
+    def __init__(self, pattern: str, clock) -> None:
+        self.clock = clock
+        self.source = f"glob://{pattern}"
+        self._files = sorted(_glob.glob(pattern))
+        if not self._files:
+            raise DeviceUnavailable(f"no image matches {pattern!r}; check the path and the glob")
+        self._index = 0
+
+    def read(self) -> CameraFrame | None:
+        import cv2
+        if self._index >= len(self._files):
+            return None
+        path = self._files[self._index]
+        image = cv2.imread(path, cv2.IMREAD_COLOR)
+        if image is None:
+            raise VisionError(f"{path}: not a readable image")
+        frame = CameraFrame(image=image, t_s=self.clock.now(), index=self._index)
+        self._index += 1
+        return frame
+
+
+def open_camera(spec: str | int, clock, **kw) -> CameraSource:
+    """A camera source from a CLI/config spec: device index, video file, printf pattern or glob."""
+    if isinstance(spec, int) or (isinstance(spec, str) and spec.strip().isdigit()):
+        return OpenCVCamera(int(spec), clock, **kw)
+    spec = str(spec)
+    if any(ch in spec for ch in "*?["):
+        return ImageFolderCamera(spec, clock)
+    return OpenCVCamera(spec, clock, **kw)

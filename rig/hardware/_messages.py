@@ -1,0 +1,144 @@
+"""Typed message payloads of the actuator protocol: the one place that knows their byte layout.
+
+Little-endian, fixed length per type (docs/protocol.md). Positions travel in micrometres and times in
+milliseconds on the wire; the Python side speaks mm and s.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+
+from rig.errors import ProtocolError
+from rig.hardware._protocol_codes import Command, Event, Fault, Message, State, Status
+
+# type -> struct format of its payload
+PAYLOAD = {
+    Command.HELLO: "<",
+    Command.HOME: "<",
+    Command.MOVE: "<iI",          # target_um, speed_um_s
+    Command.STOP: "<",
+    Command.ESTOP: "<",
+    Command.SET_LIMITS: "<iiI",   # min_um, max_um, max_speed_um_s
+    Command.SET_GAINS: "<fff",    # kp, ki, kd
+    Command.STATUS: "<",
+    Command.HEARTBEAT: "<",
+    Command.CLEAR_FAULT: "<",
+    Command.SET_WATCHDOG: "<H",   # timeout_ms
+    Command.SET_TELEMETRY: "<H",  # period_ms
+    Message.ACK: "<BBB",          # acked_seq, acked_type, status
+    Message.HELLO: "<BH16s",      # protocol_version, build, name
+    Message.TELEMETRY: "<IiihBBH",  # t_ms, position_um, target_um, output, state, faults, adc
+    Message.EVENT: "<BI",         # event, t_ms
+}
+_STRUCTS = {t: struct.Struct(f) for t, f in PAYLOAD.items()}
+
+
+def payload_size(type_: int) -> int | None:
+    """Payload length of a known message type, None for an unknown one."""
+    s = _STRUCTS.get(type_)
+    return None if s is None else s.size
+
+
+def pack(type_: int, *fields) -> bytes:
+    """The payload bytes of a message of ``type_``."""
+    return _STRUCTS[type_].pack(*fields)
+
+
+def unpack(type_: int, payload: bytes) -> tuple:
+    """The fields of a payload; ProtocolError if its length is wrong for the type."""
+    s = _STRUCTS.get(type_)
+    if s is None:
+        raise ProtocolError(f"unknown message type 0x{type_:02X}; is the firmware newer than this host?")
+    if len(payload) != s.size:
+        raise ProtocolError(f"message 0x{type_:02X} has {len(payload)} payload bytes, expected {s.size}")
+    return s.unpack(payload)
+
+
+def _enum(cls, value):
+    try:
+        return cls(value)
+    except ValueError:
+        return value  # an unknown code is kept as a plain int, never dropped
+
+
+@dataclass(frozen=True)
+class Ack:
+    seq: int
+    type: int
+    status: Status | int
+
+    @classmethod
+    def from_payload(cls, payload: bytes) -> "Ack":
+        seq, type_, status = unpack(Message.ACK, payload)
+        return cls(seq, type_, _enum(Status, status))
+
+
+@dataclass(frozen=True)
+class DeviceHello:
+    protocol: int
+    build: int
+    name: str
+
+    @classmethod
+    def from_payload(cls, payload: bytes) -> "DeviceHello":
+        protocol, build, name = unpack(Message.HELLO, payload)
+        return cls(protocol, build, name.split(b"\x00", 1)[0].decode("ascii", "replace"))
+
+
+@dataclass(frozen=True)
+class DeviceInfo:
+    """What the handshake learned: firmware name, protocol version, build number, and the actuator's URL."""
+
+    firmware: str
+    protocol: int
+    build: int
+    source: str
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    """One telemetry frame: device time, host receipt time (clock.now()), position, target, output, state."""
+
+    t_device_s: float
+    t_host_s: float
+    position_mm: float
+    target_mm: float
+    output: int
+    state: State | int
+    faults: Fault
+    adc: int
+
+    @classmethod
+    def from_payload(cls, payload: bytes, t_host_s: float) -> "Telemetry":
+        t_ms, pos_um, tgt_um, output, state, faults, adc = unpack(Message.TELEMETRY, payload)
+        return cls(t_ms / 1000.0, t_host_s, pos_um / 1000.0, tgt_um / 1000.0, output,
+                   _enum(State, state), Fault(faults), adc)
+
+    def to_dict(self) -> dict:
+        return {"t_device_s": self.t_device_s, "t_host_s": self.t_host_s, "position_mm": self.position_mm,
+                "target_mm": self.target_mm, "output": self.output, "state": _name(self.state),
+                "faults": fault_names(self.faults), "adc": self.adc}
+
+
+@dataclass(frozen=True)
+class DeviceEvent:
+    """An event the device reported (BOOT, REACHED, WATCHDOG, STALL, LIMIT, ESTOP)."""
+
+    event: Event | int
+    t_device_s: float
+    t_host_s: float
+
+    @classmethod
+    def from_payload(cls, payload: bytes, t_host_s: float) -> "DeviceEvent":
+        event, t_ms = unpack(Message.EVENT, payload)
+        return cls(_enum(Event, event), t_ms / 1000.0, t_host_s)
+
+
+def _name(code) -> str:
+    return code.name if hasattr(code, "name") and code.name else str(int(code))
+
+
+def fault_names(faults: Fault | int) -> list[str]:
+    """Names of the set fault bits, e.g. ['STALL', 'WATCHDOG']."""
+    return [f.name for f in Fault if f & faults]

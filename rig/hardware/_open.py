@@ -1,0 +1,126 @@
+"""open_actuator(url): pick the driver by URL scheme, like pyserial's serial_for_url.
+
+  serial:///dev/ttyUSB0 or /dev/ttyUSB0   a real Arduino running firmware/rig_actuator (115200 8N1)
+  sim://?lag_ms=30&backlash_mm=0.05       the in-process simulator (rig/sim/_actuator.py has the options)
+  simavr://?lag-ms=30&start-mm=5          the real firmware ELF in simavr (firmware/sim/build/rig_simavr), options
+                                          passed to the harness as --key value
+  socket://host:port, rfc2217://, loop:// any other pyserial URL
+"""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+from urllib.parse import parse_qsl, urlsplit
+
+import serial
+import serial.tools.list_ports
+
+from rig.errors import DeviceUnavailable
+from rig.hardware._protocol_codes import BAUD
+from rig.hardware._serial_actuator import SerialActuator, require_real_clock
+
+REPO = Path(__file__).resolve().parents[2]
+HARNESS = REPO / "firmware" / "sim" / "build" / "rig_simavr"
+FIRMWARE_ELF = REPO / "firmware" / "build" / "rig_actuator.elf"
+_PYSERIAL_SCHEMES = ("socket", "rfc2217", "loop", "spy", "hwgrep", "alt", "cp2110")
+
+
+def list_ports() -> list[dict]:
+    """The serial ports on this machine: device, description, hwid."""
+    return [{"device": p.device, "description": p.description, "hwid": p.hwid}
+            for p in sorted(serial.tools.list_ports.comports(), key=lambda p: p.device)]
+
+
+def open_actuator(url: str, clock=None, **kw) -> SerialActuator:
+    """An actuator driver for ``url`` (not yet connected: call connect(), or use it in a ``with`` block)."""
+    scheme = urlsplit(url).scheme if "://" in url else ""
+    if scheme == "sim":
+        from rig.sim._actuator import SimActuator   # the twin lives in rig.sim; imported only when asked for
+        return SimActuator(url, clock=clock, **kw)
+    require_real_clock(clock, url)
+    if scheme == "simavr":
+        return _open_simavr(url, clock, **kw)
+    if scheme in ("serial", ""):
+        path = urlsplit(url).path if scheme else url
+        return SerialActuator(_open_serial(path, url), source=url if scheme else f"serial://{path}", clock=clock, **kw)
+    if scheme in _PYSERIAL_SCHEMES:
+        try:
+            port = serial.serial_for_url(url, baudrate=BAUD, timeout=0.005)
+        except (serial.SerialException, ValueError) as exc:
+            raise DeviceUnavailable(f"cannot open {url!r}: {exc}") from None
+        return SerialActuator(port, source=url, clock=clock, **kw)
+    raise DeviceUnavailable(f"unknown actuator URL scheme {scheme!r} in {url!r}; use serial://PATH, a device "
+                            "path, sim://, simavr:// or a pyserial URL")
+
+
+def _open_serial(path: str, url: str) -> serial.Serial:
+    try:
+        return serial.Serial(path, BAUD, timeout=0.005, write_timeout=1.0, exclusive=True)
+    except (serial.SerialException, OSError, ValueError) as exc:
+        ports = ", ".join(p["device"] for p in list_ports()) or "none found"
+        reason = getattr(exc, "strerror", None) or str(exc)
+        raise DeviceUnavailable(f"cannot open serial port {path!r} ({reason}); ports on this machine: "
+                                f"{ports}") from None
+
+
+class _SimavrActuator(SerialActuator):
+    """SerialActuator on the pty of a simavr harness it started; close() also stops the harness."""
+
+    def __init__(self, port, source, proc, clock=None, **kw) -> None:
+        super().__init__(port, source, clock=clock, **kw)
+        self.process = proc
+
+    def reset_device(self) -> None:
+        """Reset the simulated AVR (the harness resets it on SIGUSR1)."""
+        import signal
+        self.process.send_signal(signal.SIGUSR1)
+
+    def close(self) -> None:
+        try:
+            super().close()
+        finally:
+            stop_process(self.process)
+
+
+def start_harness(options: list[str], elf: Path = FIRMWARE_ELF, harness: Path = HARNESS
+                  ) -> tuple[subprocess.Popen, str]:
+    """Start the simavr harness and return (process, pty path) from its first stdout line."""
+    for path, make in ((harness, "make -C firmware sim"), (elf, "make -C firmware")):
+        if not path.exists():
+            raise DeviceUnavailable(f"{path} is missing; build it with `{make}` (or run `rig firmware sim`)")
+    proc = subprocess.Popen([str(harness), str(elf), *options], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    line = proc.stdout.readline().strip()
+    if not line.startswith("PTY "):
+        stop_process(proc)
+        err = proc.stderr.read().strip().splitlines() if proc.stderr else []
+        raise DeviceUnavailable(f"simavr harness did not print 'PTY <path>' (got {line!r}; "
+                                f"{err[-1] if err else 'no stderr'})")
+    return proc, line.split(None, 1)[1]
+
+
+def stop_process(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=3)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    for stream in (proc.stdout, proc.stderr):
+        if stream:
+            stream.close()
+
+
+def _open_simavr(url: str, clock, **kw) -> SerialActuator:
+    options: list[str] = []
+    for key, value in parse_qsl(urlsplit(url).query, keep_blank_values=True):
+        options += [f"--{key.replace('_', '-')}"] + ([value] if value else [])
+    proc, pty = start_harness(options)
+    try:
+        port = serial.Serial(pty, BAUD, timeout=0.005, write_timeout=1.0)
+    except (serial.SerialException, OSError) as exc:
+        stop_process(proc)
+        raise DeviceUnavailable(f"cannot open the simavr pty {pty!r}: {exc}") from None
+    return _SimavrActuator(port, url, proc, clock=clock, **kw)

@@ -1,0 +1,208 @@
+"""The in-process simulated actuator: the real driver over a loop://-like transport with the firmware model behind it.
+
+URL: ``sim://?lag_ms=30&max_speed_mm_s=20&load=0.1&backlash_mm=0.05&start_mm=5&stall_at_mm=40&noise_um=2&seed=0
+&delay_ms=0&baud=115200`` (all optional). :class:`SimActuator` is :class:`rig.hardware.SerialActuator`, so the
+protocol code under test is the code that drives the real rig. The transport moves bytes at the baud rate, steps
+the firmware model to ``clock.now()`` whenever the host reads or writes, and carries the fault-injection hooks.
+With a VirtualClock it runs synchronously (no threads, deterministic); with the monotonic clock in real time.
+"""
+
+from __future__ import annotations
+
+import random
+import threading
+from collections import deque
+from dataclasses import fields
+from urllib.parse import parse_qsl, urlsplit
+
+import serial
+
+from rig.errors import ConfigError
+from rig.hardware._clock import MonotonicClock
+from rig.hardware._serial_actuator import SerialActuator
+from rig.sim._firmware_model import ActuatorPlant, FirmwareModel, PlantOptions
+
+_TRANSPORT_OPTIONS = {"delay_ms": 0.0, "baud": 115200.0}
+
+
+class SimTransport:
+    """A pyserial-like port whose far end is a :class:`FirmwareModel` (faults injectable, see the methods)."""
+
+    def __init__(self, firmware: FirmwareModel, clock, baud: float = 115200, delay_s: float = 0.0,
+                 seed: int = 0) -> None:
+        self.firmware = firmware
+        self.clock = clock
+        self.byte_s = 10.0 / baud          # 8N1: ten bit times a byte
+        self.delay_s = delay_s             # extra latency each way (a slow USB adapter, a busy device)
+        self.is_open = True
+        self.timeout = 0.0
+        self._lock = threading.RLock()
+        self._rng = random.Random(seed)
+        self._to_device: deque[tuple[float, bytes]] = deque()
+        self._to_host: deque[tuple[float, bytes]] = deque()
+        self._device_line_free_s = self._host_line_free_s = clock.now()
+        self._vanished = False
+        self._silent_until_s = float("-inf")
+        self._drop = self._flip = self._truncate = self._drop_host = 0
+        self.bytes_to_host = self.bytes_to_device = 0
+
+    # --- fault injection -----------------------------------------------------------------------------------
+    def inject_garbage(self, data: bytes) -> None:
+        """Bytes on the line towards the host, now (noise, a stray banner)."""
+        with self._lock:
+            self._to_host.append((self.clock.now(), bytes(data)))
+
+    def corrupt_next(self, n: int = 1) -> None:
+        """Flip one random bit in each of the next n device frames."""
+        self._flip += n
+
+    def drop_next(self, n: int = 1) -> None:
+        """Lose the next n device frames entirely."""
+        self._drop += n
+
+    def truncate_next(self, n: int = 1) -> None:
+        """Cut the next n device frames short (their delimiter still arrives)."""
+        self._truncate += n
+
+    def drop_host_next(self, n: int = 1) -> None:
+        """Lose the next n host writes before they reach the device."""
+        self._drop_host += n
+
+    def silence(self, duration_s: float) -> None:
+        """The device sends nothing for duration_s (it still listens and runs)."""
+        self._silent_until_s = self.clock.now() + duration_s
+
+    def vanish(self) -> None:
+        """The port disappears (USB unplugged): reads, writes and open() fail until :meth:`reappear`."""
+        with self._lock:
+            self._vanished = True
+            self._to_host.clear()
+            self._to_device.clear()
+
+    def reappear(self) -> None:
+        with self._lock:
+            self._step()
+            self._vanished = False
+
+    def reset_firmware(self) -> None:
+        """The AVR resets (brown-out, watchdog reset, DTR): the firmware reboots, the rod stays where it is."""
+        with self._lock:
+            self._step()
+            self.firmware.boot(self.clock.now())
+
+    # --- the pyserial-like interface -----------------------------------------------------------------------
+    def open(self) -> None:
+        if self._vanished:
+            raise serial.SerialException("sim port vanished")
+        self.is_open = True
+
+    def close(self) -> None:
+        self.is_open = False
+
+    def reset_input_buffer(self) -> None:
+        with self._lock:
+            self._step()
+            self._to_host.clear()
+
+    def write(self, data: bytes) -> int:
+        with self._lock:
+            self._check()
+            self._step()
+            now = self.clock.now()
+            self.bytes_to_device += len(data)
+            if self._drop_host:
+                self._drop_host -= 1
+                return len(data)
+            start = max(now, self._device_line_free_s)
+            self._device_line_free_s = start + len(data) * self.byte_s
+            self._to_device.append((self._device_line_free_s + self.delay_s, bytes(data)))
+            return len(data)
+
+    def read_timed(self) -> list[tuple[float, bytes]]:
+        """The chunks that have arrived by now, each with its arrival time (non-blocking)."""
+        with self._lock:
+            self._check()
+            self._step()
+            now = self.clock.now()
+            out = []
+            while self._to_host and self._to_host[0][0] <= now:
+                out.append(self._to_host.popleft())
+            return out
+
+    def read(self, size: int = 1) -> bytes:
+        return b"".join(chunk for _, chunk in self.read_timed())
+
+    def _check(self) -> None:
+        if self._vanished or not self.is_open:
+            raise serial.SerialException("sim port vanished" if self._vanished else "sim port is closed")
+
+    # --- the far end ---------------------------------------------------------------------------------------
+    def _bytes_for_device(self, t_s: float) -> bytes:
+        parts = []
+        while self._to_device and self._to_device[0][0] <= t_s:
+            parts.append(self._to_device.popleft()[1])
+        return b"".join(parts)
+
+    def _step(self) -> None:
+        fw = self.firmware
+        fw.advance_to(self.clock.now(), self._bytes_for_device)
+        if not fw.outbox:
+            return
+        for t_emit, frame in fw.outbox:
+            if t_emit < self._silent_until_s:
+                continue
+            if self._drop:
+                self._drop -= 1
+                continue
+            if self._flip:
+                self._flip -= 1
+                i = self._rng.randrange(len(frame) - 1)
+                frame = frame[:i] + bytes((frame[i] ^ (1 << self._rng.randrange(8)),)) + frame[i + 1:]
+            elif self._truncate:
+                self._truncate -= 1
+                frame = frame[: max(1, (len(frame) - 1) // 2)] + b"\x00"
+            start = max(t_emit, self._host_line_free_s)
+            self._host_line_free_s = start + len(frame) * self.byte_s
+            self.bytes_to_host += len(frame)
+            self._to_host.append((self._host_line_free_s + self.delay_s, frame))
+        fw.outbox.clear()
+
+
+def parse_sim_url(url: str) -> tuple[PlantOptions, dict]:
+    """Plant options and transport options from a ``sim://?key=value&...`` URL."""
+    parts = urlsplit(url)
+    plant_keys = {f.name: f for f in fields(PlantOptions)}
+    plant: dict = {}
+    transport = dict(_TRANSPORT_OPTIONS)
+    for key, value in parse_qsl(parts.query, keep_blank_values=True):
+        if key not in plant_keys and key not in transport:
+            known = ", ".join(sorted([*plant_keys, *transport]))
+            raise ConfigError(f"unknown sim:// option {key!r} in {url!r}; known options: {known}")
+        try:
+            number = float(value)
+        except ValueError:
+            raise ConfigError(f"sim:// option {key}={value!r} in {url!r} is not a number") from None
+        if key in transport:
+            transport[key] = number
+        else:
+            plant[key] = int(number) if key == "seed" else number
+    opts = PlantOptions(**plant)
+    if not 0 <= opts.load < 1:
+        raise ConfigError(f"sim:// load={opts.load!r} must be in [0, 1) (a fraction of full drive)")
+    if opts.max_speed_mm_s <= 0 or opts.lag_ms < 0 or opts.backlash_mm < 0 or transport["baud"] <= 0:
+        raise ConfigError(f"sim:// options in {url!r} must be positive (max_speed_mm_s, baud) or >= 0 (lag_ms, "
+                          "backlash_mm)")
+    return opts, transport
+
+
+class SimActuator(SerialActuator):
+    """The SerialActuator driver over a :class:`SimTransport`. `.plant` and `.firmware` give the sim's truth."""
+
+    def __init__(self, url: str = "sim://", clock=None, **kw) -> None:
+        clock = clock or MonotonicClock()
+        opts, topts = parse_sim_url(url)
+        self.plant = ActuatorPlant(opts)
+        self.firmware = FirmwareModel(self.plant, t0_s=clock.now())
+        self.transport = SimTransport(self.firmware, clock, baud=topts["baud"], delay_s=topts["delay_ms"] / 1000.0,
+                                      seed=opts.seed)
+        super().__init__(self.transport, source=url, clock=clock, **kw)

@@ -1,0 +1,321 @@
+"""A Python model of the actuator firmware (firmware/rig_actuator) and of the actuator it drives.
+
+`FirmwareModel` follows docs/protocol.md: the same framing, ACK rules (a repeated (type, seq) is re-ACKed without
+running twice), state machine, soft limits, speed limit, stall, watchdog and e-stop, telemetry every 20 ms, EVENT
+BOOT at start. It runs a 1 kHz control loop (speed-limited setpoint ramp + PID on position) over `ActuatorPlant`:
+an Actuonix-L16-like 50 mm lead-screw actuator with first-order motor lag, speed limit, load (Coulomb friction as a
+fraction of full drive), backlash between screw and rod, end stops, an optional obstacle, and a potentiometer on
+the rod read through a 10-bit ADC oversampled 16x.
+
+It has no clock of its own: the transport (rig/sim/_actuator.py) calls :meth:`FirmwareModel.advance_to` with the
+host clock's time and feeds it bytes, so it runs in real or virtual time alike.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import struct
+from dataclasses import dataclass
+
+from rig.hardware._framing import FrameDecoder, encode_frame
+from rig.hardware._messages import pack, payload_size
+from rig.hardware._protocol_codes import PROTOCOL_VERSION, Command, Event, Fault, Message, State, Status
+
+FIRMWARE_NAME = "rig_actuator_sim"
+FIRMWARE_BUILD = 1
+
+STROKE_UM = 50_000           # mechanical stroke (end stops at 0 and here)
+DEFAULT_MIN_UM = 1_000       # soft limits at boot
+DEFAULT_MAX_UM = 49_000
+DEFAULT_MAX_SPEED_UM_S = 20_000
+HOMING_SPEED_UM_S = 5_000
+DEFAULT_GAINS = (0.6, 1.0, 0.004)  # kp (output per um), ki (per um s), kd (per um/s)
+CONTROL_DT_S = 0.001
+ACCEL_UM_S2 = 50_000         # setpoint acceleration of the trapezoidal profile
+FEEDFORWARD_PER_UM_S = 255 / 20_000   # output per um/s of setpoint speed (full drive ~ 20 mm/s)
+REACHED_UM = 30              # |position - target| that counts as reached once the ramp is done
+STALL_WINDOW_S = 0.3
+STALL_UM = 100               # saturated output with less motion than this over the window is a stall
+LIMIT_MARGIN_UM = 1_000      # measured position beyond a soft limit by more than this is a fault
+ADC_AT_0, ADC_AT_STROKE = 20, 1003   # the pot's usable span; outside 5..1018 the sensor is broken
+
+
+@dataclass
+class PlantOptions:
+    """Actuator physics (the `sim://` URL options of the same names)."""
+
+    lag_ms: float = 30.0           # motor speed time constant
+    max_speed_mm_s: float = 20.0   # speed at full drive, no load
+    load: float = 0.1              # fraction of full drive eaten by friction/load (opposes motion)
+    backlash_mm: float = 0.05      # play between screw and rod
+    start_mm: float = 5.0          # rod position at power-up
+    stall_at_mm: float | None = None   # a hard obstacle the rod cannot pass
+    noise_um: float = 2.0          # potentiometer noise (1 sigma)
+    seed: int = 0
+
+
+class ActuatorPlant:
+    """The lead-screw actuator: drive (-255..255) in, rod position out."""
+
+    def __init__(self, opts: PlantOptions) -> None:
+        self.opts = opts
+        self.rod_um = self.screw_um = min(max(opts.start_mm * 1000.0, 0.0), STROKE_UM)
+        self.speed_um_s = 0.0
+        self._rng = random.Random(opts.seed)
+
+    def step(self, output: int, dt: float) -> None:
+        o = self.opts
+        drive = output / 255.0
+        if abs(drive) <= o.load:
+            target_speed = 0.0
+        else:
+            target_speed = (drive - math.copysign(o.load, drive)) * o.max_speed_mm_s * 1000.0
+        tau = max(o.lag_ms / 1000.0, 1e-6)
+        self.speed_um_s += (target_speed - self.speed_um_s) * min(dt / tau, 1.0)
+        self.screw_um += self.speed_um_s * dt
+        half = o.backlash_mm * 500.0
+        if self.screw_um - self.rod_um > half:
+            self.rod_um = self.screw_um - half
+        elif self.rod_um - self.screw_um > half:
+            self.rod_um = self.screw_um + half
+        hi = STROKE_UM if o.stall_at_mm is None else min(STROKE_UM, o.stall_at_mm * 1000.0)
+        if self.rod_um < 0.0 or self.rod_um > hi:   # end stop or obstacle: rod and screw stop dead
+            self.rod_um = min(max(self.rod_um, 0.0), hi)
+            self.screw_um = min(max(self.screw_um, self.rod_um - half), self.rod_um + half)
+            self.speed_um_s = 0.0
+
+    def read_adc_um(self) -> tuple[int, float]:
+        """(ADC counts, oversampled position in um) as the firmware would read them."""
+        frac = self.rod_um / STROKE_UM
+        noisy = self.rod_um + self._rng.gauss(0.0, self.opts.noise_um)
+        lsb_um = STROKE_UM / ((ADC_AT_STROKE - ADC_AT_0) * 16)   # 16x oversampling
+        adc = int(round(ADC_AT_0 + frac * (ADC_AT_STROKE - ADC_AT_0)))
+        return adc, round(noisy / lsb_um) * lsb_um
+
+
+class FirmwareModel:
+    """The firmware's behaviour, stepped by the transport. `outbox` holds (time_s, frame bytes) it sent."""
+
+    def __init__(self, plant: ActuatorPlant, t0_s: float = 0.0) -> None:
+        self.plant = plant
+        self.outbox: list[tuple[float, bytes]] = []
+        self.boot(t0_s)
+
+    # --- lifecycle -------------------------------------------------------------------------------------------
+    def boot(self, t_s: float) -> None:
+        """Power-up or reset: IDLE, motor off, defaults restored, EVENT BOOT sent."""
+        self._decoder = FrameDecoder()
+        self.t_boot_s = t_s
+        self.t_s = t_s
+        self._next_tick_s = t_s
+        self._tx_seq = 0
+        self._last_cmd: tuple[int, int] | None = None
+        self._last_status = Status.OK
+        self.state = State.IDLE
+        self.faults = Fault(0)
+        self.min_um, self.max_um, self.max_speed_um_s = DEFAULT_MIN_UM, DEFAULT_MAX_UM, DEFAULT_MAX_SPEED_UM_S
+        self.kp, self.ki, self.kd = DEFAULT_GAINS
+        self.watchdog_s = 0.5
+        self.telemetry_s = 0.02
+        self._next_telemetry_s = t_s
+        self._last_host_s = t_s
+        self.output = 0
+        self.adc, self.position_um = self.plant.read_adc_um()
+        self.target_um = self.setpoint_um = self.position_um
+        self.speed_um_s = 0.0
+        self._integral = 0.0
+        self._prev_err = 0.0
+        self._sp_speed_um_s = 0.0
+        self._stall_t: float | None = None
+        self._stall_ref_um = 0.0
+        self._send_event(Event.BOOT)
+
+    def _ms(self) -> int:
+        return int((self.t_s - self.t_boot_s) * 1000.0 + 1e-9) & 0xFFFFFFFF
+
+    # --- bytes in and out ------------------------------------------------------------------------------------
+    def _send(self, type_: int, payload: bytes = b"") -> None:
+        self.outbox.append((self.t_s, encode_frame(type_, self._tx_seq, payload)))
+        self._tx_seq = (self._tx_seq + 1) & 0xFF
+
+    def _send_event(self, event: Event) -> None:
+        self._send(Message.EVENT, pack(Message.EVENT, event, self._ms()))
+
+    def _send_telemetry(self) -> None:
+        self._send(Message.TELEMETRY, pack(
+            Message.TELEMETRY, self._ms(), int(round(self.position_um)), int(round(self.target_um)),
+            self.output, self.state, int(self.faults), self.adc))
+
+    def receive(self, data: bytes) -> None:
+        """Bytes from the host, at the present model time."""
+        for frame in self._decoder.feed(data):
+            self._last_host_s = self.t_s   # any valid frame feeds the watchdog
+            self._dispatch(frame.type, frame.seq, frame.payload)
+
+    def _ack(self, seq: int, type_: int, status: Status) -> None:
+        self._send(Message.ACK, pack(Message.ACK, seq, type_, status))
+
+    def _dispatch(self, type_: int, seq: int, payload: bytes) -> None:
+        if (type_, seq) == self._last_cmd:       # a retry: acknowledge again, do not run twice
+            self._ack(seq, type_, self._last_status)
+            if type_ == Command.HELLO:
+                self._send_hello()
+            elif type_ == Command.STATUS:
+                self._send_telemetry()
+            return
+        size = payload_size(type_)
+        if size is None or type_ >= 0x80:
+            status = Status.UNKNOWN_COMMAND
+        elif len(payload) != size:
+            status = Status.BAD_LENGTH
+        else:
+            status = self._execute(Command(type_), payload)
+        self._last_cmd, self._last_status = (type_, seq), status
+        self._ack(seq, type_, status)
+        if status == Status.OK and type_ == Command.HELLO:
+            self._send_hello()
+        elif status == Status.OK and type_ == Command.STATUS:
+            self._send_telemetry()
+
+    def _send_hello(self) -> None:
+        self._send(Message.HELLO, pack(Message.HELLO, PROTOCOL_VERSION, FIRMWARE_BUILD,
+                                       FIRMWARE_NAME.encode().ljust(16, b"\x00")))
+
+    def _execute(self, cmd: Command, payload: bytes) -> Status:
+        faulted = self.state in (State.FAULT, State.ESTOP)
+        if cmd in (Command.HELLO, Command.STATUS, Command.HEARTBEAT):
+            return Status.OK
+        if cmd == Command.MOVE:
+            target, speed = struct.unpack("<iI", payload)
+            if faulted:
+                return Status.FAULTED
+            if not (self.min_um <= target <= self.max_um) or not (0 < speed <= self.max_speed_um_s):
+                return Status.OUT_OF_RANGE
+            self._start_motion(target, speed, State.MOVING)
+        elif cmd == Command.HOME:
+            if faulted:
+                return Status.FAULTED
+            self._start_motion(self.min_um, min(HOMING_SPEED_UM_S, self.max_speed_um_s), State.HOMING)
+        elif cmd == Command.STOP:
+            if self.state in (State.MOVING, State.HOMING, State.HOLDING):
+                self.target_um = self.setpoint_um = self.position_um
+                self._sp_speed_um_s = 0.0
+                self.state = State.HOLDING
+        elif cmd == Command.ESTOP:
+            self._motor_off(State.ESTOP, Fault.ESTOP, Event.ESTOP)
+        elif cmd == Command.CLEAR_FAULT:
+            self.faults = Fault(0)
+            if faulted:
+                self.state = State.IDLE
+        elif cmd == Command.SET_LIMITS:
+            lo, hi, vmax = struct.unpack("<iiI", payload)
+            if lo >= hi or vmax == 0:
+                return Status.INVALID_ARG
+            if lo < 0 or hi > STROKE_UM:
+                return Status.OUT_OF_RANGE
+            self.min_um, self.max_um, self.max_speed_um_s = lo, hi, vmax
+            self.target_um = min(max(self.target_um, lo), hi)
+            self.speed_um_s = min(self.speed_um_s, vmax)
+        elif cmd == Command.SET_GAINS:
+            gains = struct.unpack("<fff", payload)
+            if not all(math.isfinite(g) and g >= 0 for g in gains):
+                return Status.INVALID_ARG
+            self.kp, self.ki, self.kd = gains
+        elif cmd == Command.SET_WATCHDOG:
+            (ms,) = struct.unpack("<H", payload)
+            if not 50 <= ms <= 5000:
+                return Status.OUT_OF_RANGE
+            self.watchdog_s = ms / 1000.0
+        elif cmd == Command.SET_TELEMETRY:
+            (ms,) = struct.unpack("<H", payload)
+            if not 10 <= ms <= 1000:
+                return Status.OUT_OF_RANGE
+            self.telemetry_s = ms / 1000.0
+        return Status.OK
+
+    def _start_motion(self, target_um: float, speed_um_s: float, state: State) -> None:
+        if self.state not in (State.MOVING, State.HOMING, State.HOLDING):
+            self.setpoint_um = self.position_um      # start the ramp where the rod is
+            self._integral = 0.0
+            self._prev_err = 0.0
+            self._sp_speed_um_s = 0.0
+        self.setpoint_um = min(max(self.setpoint_um, self.min_um), self.max_um)
+        self.target_um, self.speed_um_s, self.state = target_um, speed_um_s, state
+        self._stall_t = None
+
+    def _motor_off(self, state: State, fault: Fault, event: Event) -> None:
+        self.output = 0
+        self.state = state
+        self.faults |= fault
+        self._send_event(event)
+
+    # --- time ------------------------------------------------------------------------------------------------
+    def advance_to(self, t_s: float, host_bytes_at=None) -> None:
+        """Run the control loop up to time t_s. `host_bytes_at(t)` returns host bytes arrived by time t."""
+        while self._next_tick_s <= t_s:
+            self.t_s = self._next_tick_s
+            if host_bytes_at is not None:
+                data = host_bytes_at(self.t_s)
+                if data:
+                    self.receive(data)
+            self._tick()
+            self._next_tick_s += CONTROL_DT_S
+
+    def _tick(self) -> None:
+        dt = CONTROL_DT_S
+        self.adc, self.position_um = self.plant.read_adc_um()
+        pos = self.position_um
+        state = self.state
+        if state in (State.MOVING, State.HOMING, State.HOLDING):
+            if self.t_s - self._last_host_s > self.watchdog_s:
+                self._motor_off(State.FAULT, Fault.WATCHDOG, Event.WATCHDOG)
+            elif not 5 <= self.adc <= 1018:
+                self._motor_off(State.FAULT, Fault.SENSOR, Event.LIMIT)
+            elif pos < self.min_um - LIMIT_MARGIN_UM or pos > self.max_um + LIMIT_MARGIN_UM:
+                self._motor_off(State.FAULT, Fault.LIMIT, Event.LIMIT)
+            else:
+                self._control(pos, dt)
+        else:
+            self.output = 0
+        self.plant.step(self.output, dt)
+        if self.t_s >= self._next_telemetry_s:
+            self._send_telemetry()
+            self._next_telemetry_s += self.telemetry_s
+            if self._next_telemetry_s < self.t_s:
+                self._next_telemetry_s = self.t_s + self.telemetry_s
+
+    def _control(self, pos: float, dt: float) -> None:
+        # Trapezoidal setpoint: accelerate at ACCEL, cruise at the commanded speed, brake so as to stop on the
+        # target (v <= sqrt(2 a d)). The setpoint never leaves [min, max], so neither does what we track.
+        diff = self.target_um - self.setpoint_um
+        v_stop = math.sqrt(2.0 * ACCEL_UM_S2 * abs(diff))
+        v_goal = math.copysign(min(self.speed_um_s, v_stop), diff)
+        dv = ACCEL_UM_S2 * dt
+        v = self._sp_speed_um_s + max(-dv, min(dv, v_goal - self._sp_speed_um_s))
+        if abs(diff) <= abs(v) * dt or (v > 0) != (diff > 0):
+            self.setpoint_um, v = self.target_um, (0.0 if abs(diff) <= abs(v) * dt else v)
+        else:
+            self.setpoint_um += v * dt
+        self._sp_speed_um_s = v
+        self.setpoint_um = min(max(self.setpoint_um, self.min_um), self.max_um)
+        err = self.setpoint_um - pos
+        deriv = (err - self._prev_err) / dt
+        self._prev_err = err
+        ff = v * FEEDFORWARD_PER_UM_S
+        unclamped = ff + self.kp * err + self.ki * self._integral + self.kd * deriv
+        if abs(unclamped) < 255 or (unclamped > 0) != (err > 0):   # anti-windup: integrate only when not saturated
+            self._integral += err * dt
+        out = int(max(-255, min(255, round(ff + self.kp * err + self.ki * self._integral + self.kd * deriv))))
+        self.output = out
+        if self.state != State.HOLDING and self.setpoint_um == self.target_um and abs(pos - self.target_um) <= REACHED_UM:
+            self.state = State.HOLDING
+            self._send_event(Event.REACHED)
+        # Stall: output saturated while the rod moves less than STALL_UM for STALL_WINDOW_S.
+        if abs(out) >= 255:
+            if self._stall_t is None or abs(pos - self._stall_ref_um) >= STALL_UM:
+                self._stall_t, self._stall_ref_um = self.t_s, pos
+            elif self.t_s - self._stall_t >= STALL_WINDOW_S:
+                self._motor_off(State.FAULT, Fault.STALL, Event.STALL)
+        else:
+            self._stall_t = None
