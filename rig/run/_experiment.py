@@ -1,0 +1,130 @@
+"""Assemble a run from a configuration: the simulated rig (``--sim``) or the real one, checked before anything moves.
+
+Simulated rig: the in-process SimActuator (the real protocol driver over a firmware twin), the linkage plant
+(as-built design, backlash) and the synthetic camera rendering the plant at the actuator's true position. With
+``fast`` every part shares a VirtualClock, so the run goes as fast as the CPU allows and is deterministic.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import math
+from pathlib import Path
+
+from rig.errors import CalibrationError, ConfigError
+from rig.hardware._clock import MonotonicClock, VirtualClock
+from rig.run._config import check_config
+from rig.run._plan import plan_from_config
+from rig.run._runner import Runner, RunResult
+
+
+def default_out_dir(root: str | Path = "datasets") -> Path:
+    stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    path = Path(root) / stamp
+    n = 1
+    while path.exists():
+        n += 1
+        path = Path(root) / f"{stamp}-{n}"
+    return path
+
+
+def _marker_config(cfg: dict):
+    from rig.vision._config import MarkerConfig, marker_config_from_dict
+    return marker_config_from_dict(cfg["markers"], f"{cfg.get('source', 'config')}: [markers]") if cfg["markers"] \
+        else MarkerConfig()
+
+
+def _check_calibration(calibration, image_size, where: str) -> None:
+    if calibration.plane is None:
+        raise CalibrationError(f"{where}: calibration has no linkage plane; run `rig calibrate plane` before `rig run`")
+    if image_size and tuple(int(v) for v in calibration.image_size) != tuple(int(v) for v in image_size):
+        raise CalibrationError(f"{where}: calibration is for {tuple(calibration.image_size)} images but the camera "
+                               f"delivers {tuple(image_size)}; calibrate this camera or set camera.width/height")
+
+
+def build_sim_rig(cfg: dict, design, geometry, clock, *, calibration=None):
+    """(actuator, camera, calibration, truth, sources) of the simulated rig."""
+    from rig.hardware._open import open_actuator
+    from rig.sim._camera import SimCamera
+    from rig.sim._linkage import LinkagePlant, PlantSpec
+    from rig.sim._render import Renderer, RenderConditions, default_sim_calibration
+    from rig.vision import load_calibration
+    sim = cfg["sim"]
+    if calibration is None:
+        calibration = load_calibration(sim["calibration"]) if sim["calibration"] else default_sim_calibration()
+    _check_calibration(calibration, None, "sim")
+    spec = PlantSpec.from_json({"backlash_deg": sim["backlash_deg"], "design_deviation": sim["design_deviation"],
+                                "geometry_deviation": sim["geometry_deviation"]})
+    plant = LinkagePlant(design, geometry, spec)
+    try:
+        conditions = RenderConditions(**sim["render"])
+    except TypeError as exc:
+        raise ConfigError(f"{cfg.get('source', 'config')}: [sim.render]: {exc}") from None
+    renderer = Renderer(calibration, plant.design, conditions, seed=int(sim["seed"]))
+    actuator = open_actuator(sim["actuator_url"], clock=clock)
+    # the camera sees the rod where it really is (the plant's truth), not the potentiometer's reading
+    fps = float(sim["fps"])
+    interval = float(cfg["profile"]["capture_interval_s"])
+    if interval > 0:   # a camera triggered at the capture interval, as the paper's
+        fps = min(fps, 1.0 / interval)
+    camera = SimCamera(renderer, plant, lambda: actuator.plant.rod_um / 1000.0, clock, fps=fps)
+    truth = plant.truth()
+    truth["render"] = dict(sim["render"])
+    sources = {"actuator": actuator.source, "camera": camera.source, "linkage": "sim-linkage://as-built",
+               "clock": clock.source}
+    return actuator, camera, calibration, truth, sources
+
+
+def build_real_rig(cfg: dict, clock, *, port: str, camera_spec: str | None, calibration_path: str | None):
+    from rig.hardware._camera import open_camera
+    from rig.hardware._open import open_actuator
+    from rig.vision import load_calibration
+    path = calibration_path or cfg["calibration"]
+    if not path:
+        raise CalibrationError("a real run needs a calibration: give --calibration FILE (see `rig calibrate`)")
+    calibration = load_calibration(path)
+    c = cfg["camera"]
+    camera = open_camera(camera_spec if camera_spec is not None else c["spec"], clock,
+                         width=c["width"], height=c["height"], fps=c["fps"]) \
+        if not any(ch in str(camera_spec or c["spec"]) for ch in "*?[") else open_camera(camera_spec or c["spec"], clock)
+    try:
+        _check_calibration(calibration, camera.image_size, str(path))
+        actuator = open_actuator(port, clock=clock)
+    except Exception:
+        camera.close()
+        raise
+    sources = {"actuator": actuator.source, "camera": camera.source, "clock": clock.source}
+    return actuator, camera, calibration, None, sources
+
+
+def run_experiment(cfg: dict, *, sim: bool, fast: bool = False, port: str | None = None,
+                   camera_spec: str | None = None, calibration_path: str | None = None,
+                   out_dir: str | Path | None = None, duration_s: float | None = None, spawn: bool = False,
+                   connect_url: str | None = None, on_frame=None, write_bytes=None, prepare=None) -> RunResult:
+    """Check everything, build the rig, run the configured profile, return the result (dataset closed)."""
+    design, geometry = check_config(cfg)
+    plan = plan_from_config(cfg["profile"])
+    if fast and not sim:
+        raise ConfigError("--fast runs the simulation faster than real time; it needs --sim")
+    clock = VirtualClock() if fast else MonotonicClock()
+    if sim:
+        from rig.vision import load_calibration
+        cal = load_calibration(calibration_path) if calibration_path else None
+        actuator, camera, calibration, truth, sources = build_sim_rig(cfg, design, geometry, clock, calibration=cal)
+    else:
+        if not port:
+            raise ConfigError("give --port PORT (a serial device or URL) or --sim for the simulated rig")
+        actuator, camera, calibration, truth, sources = build_real_rig(
+            cfg, clock, port=port, camera_spec=camera_spec, calibration_path=calibration_path)
+    from rig.vision._detector import MarkerDetector
+    detector = MarkerDetector(calibration, design, _marker_config(cfg))
+    duration = duration_s if duration_s is not None else float(cfg["profile"]["duration_s"])
+    if not (math.isfinite(duration) and duration > 0):
+        raise ConfigError(f"--duration {duration!r} must be > 0 seconds")
+    runner = Runner(config=cfg, design=design, geometry=geometry, actuator=actuator, camera=camera,
+                    calibration=calibration, detector=detector, out_dir=out_dir or default_out_dir(), clock=clock,
+                    truth=truth, duration_s=duration, rerun_spawn=spawn, rerun_connect=connect_url,
+                    on_frame=on_frame, write_bytes=write_bytes, sources=sources)
+    if prepare is not None:   # tests: inject faults into the assembled parts
+        prepare(runner)
+    return runner.run(plan)

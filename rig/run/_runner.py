@@ -1,0 +1,379 @@
+"""The executor: runs a plan (rig.run._plan) on an actuator and a camera, records a dataset, logs to Rerun.
+
+One loop, paced by the camera (its ``read`` waits for the next frame on the rig's one clock): each turn it
+advances the plan (starts a move, notices a move settled or a hold over), reads a frame, drains the actuator's
+telemetry, aligns the stroke to the frame time, detects markers, compares with the model and records.
+PyMeasure's rule: shutdown always runs. Whatever ends the run (profile done, duration, SIGINT/SIGTERM, camera or
+link lost, actuator fault, full disk, a bug), the actuator is stopped first, then the dataset is closed with the
+status (complete | aborted | failed) and the reason.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import platform
+import signal
+import subprocess
+import threading
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from rig.data import DatasetWriter, RunLog
+from rig.data._rerun import MEASURED_COLOR, MODEL_COLOR
+from rig.errors import ActuatorFault, DatasetError, DeviceTimeout, RigError
+from rig.model import forward
+from rig.run._compare import model_angles_deg, percent_errors, run_summary
+from rig.run._plan import Capture, Hold, Move
+
+POINTS = ("J1", "J2", "J3", "TIP")
+_SUMMARY_COLUMNS = ("theta1_deg", "theta2_deg", "theta3_deg", "theta2_model_deg", "theta3_model_deg")
+
+
+@dataclass
+class RunResult:
+    dataset: Path
+    status: str
+    reason: str
+    frames: int
+    dropped_frames: int
+    summary: dict = field(default_factory=dict)
+
+    def to_json(self) -> dict:
+        return {"dataset": str(self.dataset), "status": self.status, "reason": self.reason, "frames": self.frames,
+                "dropped_frames": self.dropped_frames,
+                "theta2_max_error_percent": self.summary.get("theta2_max_error_percent"),
+                "theta3_max_error_percent": self.summary.get("theta3_max_error_percent"),
+                **{k: v for k, v in self.summary.items() if k not in ("frames",)}}
+
+
+class _Stop(Exception):
+    """Internal: end the run with a status and a reason."""
+
+    def __init__(self, status: str, reason: str) -> None:
+        super().__init__(reason)
+        self.status, self.reason = status, reason
+
+
+def _git_sha() -> str | None:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, capture_output=True,
+                             text=True, timeout=2)
+        return out.stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def software_versions() -> dict:
+    import cv2
+    import rerun
+
+    import rig
+    return {"rig": getattr(rig, "__version__", "0"), "git_sha": _git_sha(), "python": platform.python_version(),
+            "numpy": np.__version__, "opencv": cv2.__version__, "rerun": rerun.__version__,
+            "platform": platform.platform()}
+
+
+class Runner:
+    """Everything a run needs, already opened and checked; :meth:`run` executes one plan."""
+
+    def __init__(self, *, config: dict, design, geometry, actuator, camera, calibration, detector, out_dir,
+                 clock, truth: dict | None = None, duration_s: float | None = None, rerun_spawn: bool = False,
+                 rerun_connect: str | None = None, on_frame=None, write_bytes=None, sources: dict | None = None):
+        self.config, self.design, self.geometry = config, design, geometry
+        self.actuator, self.camera, self.calibration, self.detector = actuator, camera, calibration, detector
+        self.out_dir = Path(out_dir)
+        self.clock = clock
+        self.truth = truth
+        self.duration_s = duration_s
+        self.rerun_spawn, self.rerun_connect = rerun_spawn, rerun_connect
+        self.on_frame = on_frame
+        self.write_bytes = write_bytes
+        self.sources = sources or {}
+        rec = config["recording"]
+        self.min_model_deg = float(rec["percent_error_min_model_deg"])
+        self.tol_mm = float(config["actuator"]["settle_tolerance_mm"])
+        self.move_timeout_s = float(config["actuator"]["move_timeout_s"])
+        self._stop_request: str | None = None
+        self._tel = deque(maxlen=256)        # (t_host_s, position_mm) for frame alignment
+        self._latest_tel = None
+        self.frames = 0
+        self.dropped = 0
+        self.errors_pct = {2: [], 3: []}
+        self.live = {}
+        self._summary_rows: list[tuple] = []
+
+    # -- signals ---------------------------------------------------------------------------------------------
+    def request_stop(self, reason: str) -> None:
+        """Ask the loop to stop at the next turn (≤ one frame); the actuator is stopped first."""
+        self._stop_request = reason
+
+    def _install_signals(self):
+        if threading.current_thread() is not threading.main_thread():
+            return {}
+        old = {}
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old[sig] = signal.signal(sig, lambda s, f: self.request_stop(f"{signal.Signals(s).name} received"))
+        return old
+
+    # -- the run ---------------------------------------------------------------------------------------------
+    def _manifest(self) -> dict:
+        from rig.run._config import SCHEMA as CFG_SCHEMA  # noqa: F401
+        return {
+            "software": software_versions(),
+            "configuration": {k: v for k, v in self.config.items()},
+            "calibration": self.calibration.to_dict() if self.calibration is not None else None,
+            "design": self.design.to_file_dict(),
+            "actuator_geometry": self.geometry.to_json(),
+            "sources": self.sources,
+            "clock": getattr(self.clock, "source", type(self.clock).__name__),
+            "truth": self.truth,
+            "streams": {"frames": "tables/frames.parquet", "telemetry": "tables/telemetry.parquet",
+                        "events": "tables/events.parquet", "images": "frames/*.png", "recording": "recording.rrd"},
+        }
+
+    def run(self, plan) -> RunResult:
+        rec = self.config["recording"]
+        kw = {} if self.write_bytes is None else {"write_bytes": self.write_bytes}
+        self.writer = DatasetWriter(self.out_dir, self._manifest(), png_compression=int(rec["png_compression"]),
+                                    image_workers=int(rec["image_workers"]),
+                                    flush_interval_s=float(rec["flush_interval_s"]), **kw)
+        self.log = RunLog(path=self.out_dir / "recording.rrd", spawn=self.rerun_spawn,
+                          connect_url=self.rerun_connect, recording_id=self.writer.manifest["uid"],
+                          image_every=int(rec["rerun_image_every"]), jpeg_quality=int(rec["rerun_jpeg_quality"]))
+        self.log.log_static(run_info=f"# rig run {self.writer.manifest['uid']}\n\n"
+                                     f"design `{self.design.name}`, sources {self.sources}")
+        self.t0 = self.clock.now()
+        status, reason = "complete", "profile finished"
+        old_signals = self._install_signals()
+        try:
+            self._event("start", f"sources {self.sources}")
+            self._connect()
+            self._loop(plan)
+            if self.duration_reached:
+                reason = f"duration {self.duration_s:g} s reached"
+        except _Stop as stop:
+            status, reason = stop.status, stop.reason
+        except DatasetError as exc:
+            status, reason = "failed", f"recording stopped: {exc}"
+        except (ActuatorFault, DeviceTimeout) as exc:
+            status, reason = "failed", f"actuator: {exc}"
+        except RigError as exc:
+            status, reason = "failed", str(exc)
+        except KeyboardInterrupt:
+            status, reason = "aborted", "interrupted (KeyboardInterrupt)"
+        except Exception as exc:  # a bug must still leave the actuator stopped and the data closed
+            status, reason = "failed", f"internal error: {type(exc).__name__}: {exc}"
+        finally:
+            stopped = self._safe_stop()
+            for sig, handler in old_signals.items():
+                signal.signal(sig, handler)
+        if stopped:
+            reason = f"{reason}; {stopped}" if status != "complete" else reason
+        return self._close(status, reason)
+
+    def _connect(self) -> None:
+        act = self.actuator
+        info = act.connect()
+        self.writer.update_manifest(firmware={"firmware": getattr(info, "firmware", None),
+                                              "protocol": getattr(info, "protocol", None),
+                                              "build": getattr(info, "build", None),
+                                              "source": getattr(info, "source", getattr(act, "source", None))})
+        a = self.config["actuator"]
+        act.set_limits(a["min_mm"], a["max_mm"], a["max_speed_mm_s"])
+        self._event("device", f"connected {getattr(act, 'source', '')} firmware {getattr(info, 'firmware', '?')}")
+
+    def _loop(self, plan) -> None:
+        steps = iter(plan)
+        step, step_t0 = None, 0.0
+        capture_interval, next_capture = 0.0, -math.inf
+        phase, cycle, cmd_mm = "home", 0, math.nan
+        self.duration_reached = False
+        while True:
+            if self._stop_request:
+                raise _Stop("aborted", self._stop_request)
+            now = self.clock.now()
+            if self.duration_s is not None and now - self.t0 >= self.duration_s:
+                self.duration_reached = True
+                return
+            # advance the plan until a step is running
+            while step is None or self._step_done(step, now - step_t0):
+                step = next(steps, None)
+                if step is None:
+                    return
+                step_t0 = now
+                phase, cycle = step.phase, step.cycle
+                if isinstance(step, Capture):
+                    capture_interval = step.interval_s
+                elif isinstance(step, Move):
+                    cmd_mm = step.target_mm
+                    self.actuator.start_move(step.target_mm, step.speed_mm_s)
+                    self._event("step", f"move to {step.target_mm:.3f} mm at {step.speed_mm_s:g} mm/s ({phase} {cycle})")
+                elif isinstance(step, Hold):
+                    self._event("step", f"hold {step.duration_s:g} s ({phase} {cycle})")
+            frame = self.camera.read()
+            self._drain_actuator()
+            if frame is None:
+                if getattr(self.camera, "live", True):
+                    raise _Stop("failed", f"camera {getattr(self.camera, 'source', '')} delivered no frame")
+                self._event("device", "camera stream ended")
+                return
+            self.dropped += frame.dropped
+            if frame.dropped:
+                self._event("warning", f"{frame.dropped} camera frame(s) dropped before frame {frame.index}")
+            t_rel = frame.t_s - self.t0
+            if capture_interval > 0:
+                if t_rel < next_capture:
+                    continue
+                next_capture = max(next_capture + capture_interval, t_rel) if math.isfinite(next_capture) \
+                    else t_rel + capture_interval
+            self._record_frame(frame, t_rel, phase, cycle, cmd_mm)
+            self.writer.raise_if_failed()
+
+    def _step_done(self, step, elapsed_s: float) -> bool:
+        if isinstance(step, Capture):
+            return True
+        if isinstance(step, Hold):
+            return elapsed_s >= step.duration_s
+        tel = self._latest_tel
+        if elapsed_s > self.move_timeout_s:
+            raise _Stop("failed", f"move to {step.target_mm:.3f} mm did not settle within {self.move_timeout_s:g} s "
+                                  f"(at {getattr(tel, 'position_mm', float('nan')):.3f} mm); check the actuator")
+        if tel is None or tel.t_host_s < self.t0 + 1e-9 or elapsed_s <= 0:
+            return False
+        state = getattr(tel.state, "name", str(tel.state))
+        return abs(tel.position_mm - step.target_mm) <= self.tol_mm and state != "MOVING" \
+            and abs(tel.target_mm - step.target_mm) <= 1e-3 + self.tol_mm
+
+    def _drain_actuator(self) -> None:
+        act = self.actuator
+        tels = act.poll()
+        rows = []
+        for tel in tels:
+            self._tel.append((tel.t_host_s, tel.position_mm))
+            t = tel.t_host_s - self.t0
+            state = getattr(tel.state, "name", str(tel.state))
+            rows.append({"t_s": t, "device_t_s": tel.t_device_s, "position_mm": tel.position_mm,
+                         "target_mm": tel.target_mm, "output": tel.output, "state": state, "faults": int(tel.faults)})
+            self.log.log_telemetry(t, tel.t_device_s, tel.position_mm, tel.target_mm, tel.output)
+        if tels:
+            self._latest_tel = tels[-1]
+            self.writer.add_telemetry(rows)
+            last = tels[-1]
+            if int(last.faults) or getattr(last.state, "name", "") in ("FAULT", "ESTOP"):
+                raise _Stop("failed", f"actuator fault: state {getattr(last.state, 'name', last.state)}, "
+                                      f"faults {last.faults!r}")
+        for ev in act.events():
+            self._event("device", str(ev))
+        problem = getattr(act, "link_problem", None)
+        if problem and problem != "closed":
+            raise _Stop("failed", f"actuator link lost: {problem}")
+
+    def _stroke_at(self, t: float) -> float:
+        """Actuator position at time t: linear interpolation of telemetry (≤ 50 ms extrapolation past the last)."""
+        if not self._tel:
+            return math.nan
+        ts = np.fromiter((a for a, _ in self._tel), float)
+        ps = np.fromiter((b for _, b in self._tel), float)
+        if t <= ts[-1] or len(ts) < 2:
+            return float(np.interp(t, ts, ps))
+        dt = ts[-1] - ts[-2]
+        slope = (ps[-1] - ps[-2]) / dt if dt > 0 else 0.0
+        return float(ps[-1] + slope * min(t - ts[-1], 0.05))
+
+    def _record_frame(self, frame, t_rel: float, phase: str, cycle: int, cmd_mm: float) -> None:
+        det = self.detector.detect(frame.image)
+        th = [math.nan if v is None else float(v) for v in det.theta_deg]
+        stroke = self._stroke_at(frame.t_s)
+        m1, m2, m3, mflags = model_angles_deg(self.design, self.geometry, stroke, th[0])
+        flags = list(det.flags) + mflags
+        row = {"frame": self.frames, "t_s": t_rel, "phase": phase, "cycle": cycle, "stroke_cmd_mm": cmd_mm,
+               "stroke_mm": stroke, "theta1_deg": th[0], "theta2_deg": th[1], "theta3_deg": th[2],
+               "theta1_model_deg": m1, "theta2_model_deg": m2, "theta3_model_deg": m3,
+               "missing": ",".join(det.missing), "flags": ",".join(flags)}
+        for name in POINTS:
+            x, y = det.markers.get(name, (math.nan, math.nan))
+            row[f"{name}_x"], row[f"{name}_y"] = x, y
+        truth = frame.truth or {}
+        tt = truth.get("theta_deg", (math.nan,) * 3)
+        row.update(truth_theta1_deg=tt[0], truth_theta2_deg=tt[1], truth_theta3_deg=tt[2],
+                   truth_stroke_mm=truth.get("stroke_mm", math.nan))
+        self.writer.add_frame(row, frame.image)
+        self._summary_rows.append(tuple(row[c] for c in _SUMMARY_COLUMNS))
+        pe2, pe3 = percent_errors([th[1], th[2]], [m2, m3], self.min_model_deg)
+        self._log_frame(frame, t_rel, det, th, (m1, m2, m3), stroke, cmd_mm)
+        self.frames += 1
+        self.live = {"frame": self.frames, "t_s": t_rel, "phase": phase, "cycle": cycle, "stroke_mm": stroke,
+                     "theta_deg": th, "model_deg": (m1, m2, m3), "pe2": pe2, "pe3": pe3, "dropped": self.dropped,
+                     "missing": det.missing}
+        for j, pe in ((2, pe2), (3, pe3)):
+            if math.isfinite(pe):
+                self.errors_pct[j].append(pe)
+        if self.on_frame is not None:
+            self.on_frame(self)
+
+    def _log_frame(self, frame, t_rel, det, th, model, stroke, cmd_mm) -> None:
+        log = self.log
+        log.set_frame(self.frames, t_rel)
+        log.log_image(frame.image)
+        log.log_markers(det.markers)
+        chain = [det.markers[n] for n in POINTS if n in det.markers]
+        log.log_linkage("rig/camera/linkage", [np.array(chain)] if len(chain) >= 2 else [], MEASURED_COLOR)
+        theta1 = th[0] if math.isfinite(th[0]) else model[0]
+        if self.calibration is not None and self.calibration.plane is not None and math.isfinite(theta1):
+            pose = forward(self.design, math.radians(theta1), check=False)
+            pts = {k: np.asarray(v, float).reshape(2) for k, v in pose.points.items()}
+            if all(np.all(np.isfinite(p)) for p in pts.values()):
+                names = ("J1", "J2", "J3", "TIP", "C1A", "C1B", "C2A", "C2B")
+                px = dict(zip(names, self.calibration.plane_to_pixel(np.array([pts[n] for n in names]))))
+                log.log_linkage("model/linkage", [np.array([px[n] for n in POINTS]),
+                                                  np.array([px["C1A"], px["C1B"]]),
+                                                  np.array([px["C2A"], px["C2B"]])], MODEL_COLOR)
+        for j in (1, 2, 3):
+            log.log_scalar(f"rig/angles/theta{j}/measured", th[j - 1])
+            log.log_scalar(f"rig/angles/theta{j}/model", model[j - 1])
+            log.log_scalar(f"rig/errors/theta{j}", th[j - 1] - model[j - 1])
+        log.log_scalar("rig/actuator/stroke_at_frame", stroke)
+        log.log_scalar("rig/actuator/commanded", cmd_mm)
+
+    def _event(self, kind: str, detail: str = "") -> None:
+        t = self.clock.now() - self.t0
+        self.writer.add_event(t, kind, detail)
+        self.log.log_event(t, kind, detail, level="WARN" if kind in ("warning", "fault") else "INFO")
+
+    # -- shutdown --------------------------------------------------------------------------------------------
+    def _safe_stop(self) -> str:
+        """Stop the actuator first (best effort), then close it. Returns a note if stopping failed."""
+        note = ""
+        try:
+            self.actuator.stop()
+        except Exception as exc:  # noqa: BLE001 - the link may be gone; close() tries again
+            note = f"stop command failed ({exc}); the firmware watchdog stops the motor"
+        try:
+            self.actuator.close()
+        except Exception as exc:  # noqa: BLE001
+            note = note or f"closing the actuator failed ({exc})"
+        try:
+            self.camera.close()
+        except Exception:  # noqa: BLE001
+            pass
+        return note
+
+    def _close(self, status: str, reason: str) -> RunResult:
+        try:
+            self._event("stop", f"{status}: {reason}")
+        except Exception:  # noqa: BLE001 - a closed/full writer must not hide the real reason
+            pass
+        try:
+            self.log.close()
+        except Exception as exc:  # noqa: BLE001
+            reason = f"{reason}; rerun recording not closed cleanly ({exc})"
+        import pandas as pd
+        summary = run_summary(pd.DataFrame(self._summary_rows, columns=_SUMMARY_COLUMNS), self.min_model_deg)
+        manifest = self.writer.close(status, reason, summary=summary,
+                                     counts={"frames": self.frames, "dropped_frames": self.dropped})
+        status, reason = manifest["status"], manifest["reason"]
+        return RunResult(self.out_dir, status, reason, self.frames, self.dropped, summary)
