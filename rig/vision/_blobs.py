@@ -38,10 +38,10 @@ def _hsv_mask(bgr: np.ndarray, cfg: MarkerConfig) -> np.ndarray:
 def coarse_windows(image: np.ndarray, cfg: MarkerConfig) -> list[tuple[int, int, int, int]]:
     """Windows (x0, y0, x1, y1) around every marker-coloured component of a decimated copy of the frame."""
     s = cfg.step
-    small = np.ascontiguousarray(image[::s, ::s]) if s > 1 else image
+    h, w = image.shape[:2]
+    small = cv2.resize(image, (w // s, h // s), interpolation=cv2.INTER_NEAREST) if s > 1 else image
     mask = _hsv_mask(small, cfg)
     n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    h, w = image.shape[:2]
     pad = s + 4
     out = []
     for i in range(1, n):
@@ -81,24 +81,24 @@ def refine_blob(image: np.ndarray, window: tuple[int, int, int, int], cfg: Marke
     comp = (labels == k).astype(np.uint8)
     support = cv2.dilate(comp, _K3)                       # every partly covered pixel
     outer = cv2.dilate(support, _K3, iterations=2)
-    ring = (outer > support)
-    core = cv2.erode(comp, _K3).astype(bool)
-    if not core.any():
-        core = comp.astype(bool)
-    c = roi.reshape(-1, 3).astype(np.float32) @ axis
-    c = c.reshape(roi.shape[:2])
-    c_bg = float(np.median(c[ring]))
-    c_fg = float(np.median(c[core]))
+    ring = cv2.subtract(outer, support)
+    core = cv2.erode(comp, _K3)
+    if not cv2.countNonZero(core):
+        core = comp
+    c = cv2.transform(roi.astype(np.float32), axis.reshape(1, 3))      # chroma of every pixel
+    c_bg = cv2.mean(c, ring)[0]
+    c_fg = cv2.mean(c, core)[0]
     contrast = c_fg - c_bg
     if contrast <= 1e-3:
         return None
-    wgt = (c - c_bg) * (support.astype(np.float32) / contrast)
-    total = float(wgt.sum())
-    if total <= 0:
+    wgt = np.zeros_like(c)
+    cv2.subtract(c, c_bg, dst=wgt, mask=support)          # (c - c_bg) on the support, 0 elsewhere
+    m = cv2.moments(wgt)
+    if m["m00"] <= 0:
         return None
-    ys, xs = np.indices(wgt.shape, dtype=np.float32)
-    cx = float((wgt * xs).sum()) / total + x0
-    cy = float((wgt * ys).sum()) / total + y0
+    cx = m["m10"] / m["m00"] + x0
+    cy = m["m01"] / m["m00"] + y0
+    total = m["m00"] / contrast
     return Blob(cx, cy, float(diameter), float(aspect), contrast, total)
 
 

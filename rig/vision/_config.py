@@ -23,7 +23,7 @@ class MarkerConfig:
     hue_hi: int = 130
     sat_min: int = 90
     val_min: int = 40
-    min_diameter_px: float = 6.0       # blobs smaller or larger than this are not markers
+    min_diameter_px: float = 10.0      # blobs smaller or larger than this are not markers
     max_diameter_px: float = 90.0
     max_aspect: float = 1.7            # bounding-box elongation; motion blur stretches markers a little
     min_fill: float = 0.55             # blob area / area of the ellipse inscribed in its bounding box
@@ -54,10 +54,10 @@ class MarkerConfig:
 
     @property
     def step(self) -> int:
-        """Decimation of the full-frame search: a marker still spans about 3 coarse pixels."""
+        """Decimation of the full-frame search: the smallest marker still spans 2.5 coarse pixels."""
         if self.coarse_step:
             return int(self.coarse_step)
-        return int(max(1, min(4, self.min_diameter_px // 3)))
+        return int(max(1, min(4, self.min_diameter_px // 2.5)))
 
     def chroma_axis(self) -> np.ndarray:
         """Unit BGR direction of the marker colour with its grey part removed: the weight axis for centroids."""

@@ -51,6 +51,24 @@ class Detection:
                 "tracked": self.tracked}
 
 
+class _PlaneMapper:
+    """Calibration.pixel_to_plane with the plane homography inverted once (the same maths, fewer steps a call)."""
+
+    _CRIT = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
+
+    def __init__(self, calibration: Calibration):
+        self.K = np.asarray(calibration.camera_matrix, float)
+        self.dist = np.asarray(calibration.dist_coeffs, float)
+        R, t = calibration.plane.R, np.asarray(calibration.plane.tvec, float).reshape(3)
+        self.Hinv = np.linalg.inv(np.column_stack([R[:, 0], R[:, 1], t]))
+
+    def __call__(self, px: np.ndarray) -> np.ndarray:
+        n = cv2.undistortPoints(np.asarray(px, np.float64).reshape(-1, 1, 2), self.K, self.dist, None, None, None,
+                                self._CRIT).reshape(-1, 2)
+        h = n @ self.Hinv[:, :2].T + self.Hinv[:, 2]
+        return h[:, :2] / h[:, 2:3]
+
+
 @dataclass
 class _Track:
     pos: dict[str, np.ndarray]
@@ -69,6 +87,8 @@ class MarkerDetector:
         self._axis = self.config.chroma_axis()
         self._lengths = (self.design.l1, self.design.l2, self.design.l3)
         self._planar = calibration is not None and calibration.plane is not None
+        self._plane = _PlaneMapper(calibration) if self._planar else None
+        self._offset_cache: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._track: _Track | None = None
         self._j1_locked: np.ndarray | None = None     # uncalibrated: J1's pseudo-mm position once seen
         self._scale: float | None = None              # uncalibrated: px per (pseudo) mm
@@ -84,9 +104,9 @@ class MarkerDetector:
         """Named markers and angles of one BGR frame (uint8, H x W x 3)."""
         self._check_image(image)
         if self._track is not None and len(self._track.pos) == 4:
-            found = self._tracked(image)
-            if found is not None:
-                return self._finish(found, tracked=True, candidates=len(found))
+            hit = self._tracked(image)
+            if hit is not None:
+                return self._finish(hit[0], tracked=True, candidates=4, raw_plane=hit[1])
         blobs = find_blobs(image, self.config, self._axis)
         found = self._identify(blobs)
         return self._finish(found, tracked=False, candidates=len(blobs))
@@ -104,7 +124,7 @@ class MarkerDetector:
 
     def _to_plane(self, px: np.ndarray) -> np.ndarray:
         if self._planar:
-            return self.calibration.pixel_to_plane(px)
+            return self._plane(px)
         return px / (self._scale or 1.0)
 
     def _identify(self, blobs: list[Blob]) -> dict[str, Blob]:
@@ -114,7 +134,7 @@ class MarkerDetector:
         px = np.array([[b.x, b.y] for b in blobs])
         predicted, predict_tol = None, 0.0
         if self._planar:
-            pts = self.calibration.pixel_to_plane(px)
+            pts = self._plane(px)
             tol, j1_prior, j1_tol, sign = cfg.identity_tol_mm, np.zeros(2), cfg.j1_tol_mm, 1.0
         else:
             if self._scale is None:
@@ -129,7 +149,7 @@ class MarkerDetector:
                      predict_tol=predict_tol, flexion_sign=sign)
         return {n: blobs[i] for n, i in ids.items()}
 
-    def _tracked(self, image: np.ndarray) -> dict[str, Blob] | None:
+    def _tracked(self, image: np.ndarray) -> tuple[dict[str, Blob], np.ndarray] | None:
         cfg, tr = self.config, self._track
         h, w = image.shape[:2]
         found = {}
@@ -151,7 +171,24 @@ class MarkerDetector:
         links = np.hypot(*(pts[1:] - pts[:-1]).T)
         if np.any(np.abs(links - self._lengths) > tol):
             return None
-        return found
+        return found, pts
+
+    def _offsets(self, names: list[str], plane_pts: np.ndarray) -> np.ndarray:
+        """Perspective offsets, recomputed only for markers that moved more than 0.5 mm (they vary slowly)."""
+        out = np.empty_like(plane_pts)
+        todo = []
+        for k, (n, p) in enumerate(zip(names, plane_pts)):
+            hit = self._offset_cache.get(n)
+            if hit is not None and np.hypot(*(hit[0] - p)) < 0.5:
+                out[k] = hit[1]
+            else:
+                todo.append(k)
+        if todo:
+            fresh = self._perspective_offsets(plane_pts[todo])
+            for k, off in zip(todo, fresh):
+                out[k] = off
+                self._offset_cache[names[k]] = (plane_pts[k].copy(), off)
+        return out
 
     def _perspective_offsets(self, plane_pts: np.ndarray) -> np.ndarray:
         """Centroid of each projected disc minus the projection of its centre (px), for discs at ``plane_pts``."""
@@ -169,7 +206,8 @@ class MarkerDetector:
         cy = ((y + yn) * cross).sum(axis=1) / (6 * area)
         return np.column_stack([cx, cy])
 
-    def _finish(self, found: dict[str, Blob], tracked: bool, candidates: int) -> Detection:
+    def _finish(self, found: dict[str, Blob], tracked: bool, candidates: int,
+                raw_plane: np.ndarray | None = None) -> Detection:
         cfg = self.config
         names = [n for n in NAMES if n in found]
         det = Detection(tracked=tracked, candidates=candidates)
@@ -183,9 +221,9 @@ class MarkerDetector:
         px = raw
         plane = None
         if self._planar:
-            plane = self.calibration.pixel_to_plane(raw)
-            px = raw - self._perspective_offsets(plane)
-            plane = self.calibration.pixel_to_plane(px)
+            plane = self._plane(raw) if raw_plane is None else raw_plane
+            px = raw - self._offsets(names, plane)
+            plane = self._plane(px)
         det.markers = {n: (float(x), float(y)) for n, (x, y) in zip(names, px)}
         det.contrast = {n: found[n].contrast for n in names}
         if any(found[n].contrast < cfg.min_contrast for n in names):
