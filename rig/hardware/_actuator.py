@@ -13,9 +13,9 @@ from rig.hardware._clock import MonotonicClock
 
 # What the firmware uses at boot (firmware/rig_actuator, docs/protocol.md); the host keeps its own copy so it can
 # refuse a bad command before sending it.
-DEFAULT_MIN_MM = 1.0
+DEFAULT_MIN_MM = 1.0   # firmware/rig_actuator/rig_config.h: RIG_DEFAULT_MIN_UM, _MAX_UM, _MAX_SPEED_UM_S
 DEFAULT_MAX_MM = 49.0
-DEFAULT_MAX_SPEED_MM_S = 20.0
+DEFAULT_MAX_SPEED_MM_S = 15.0
 STROKE_MM = 50.0
 
 

@@ -105,7 +105,7 @@ class SerialActuator(Actuator):
             return None
 
     # --- lifecycle -----------------------------------------------------------------------------------------
-    def connect(self) -> DeviceInfo:
+    def connect(self, timeout_s: float = 3.0) -> DeviceInfo:
         """Handshake: HELLO (protocol version checked) then STATUS. Starts the reader thread when threaded."""
         if self._closed:
             raise DeviceUnavailable(f"actuator {self.source} is closed; open it again")
@@ -115,7 +115,14 @@ class SerialActuator(Actuator):
         if self._threaded and self._thread is None:
             self._thread = threading.Thread(target=self._reader, name=f"rig-actuator {self.source}", daemon=True)
             self._thread.start()
-        return self._handshake()
+        # An Uno resets when its port is opened and sits in the bootloader for ~1-2 s: keep asking until timeout_s.
+        deadline = self.clock.now() + timeout_s
+        while True:
+            try:
+                return self._handshake()
+            except DeviceTimeout:
+                if self.clock.now() >= deadline:
+                    raise
 
     def close(self) -> None:
         """Motor off first (best effort: ESTOP, then CLEAR_FAULT unless a fault was already latched), then close."""
@@ -244,6 +251,13 @@ class SerialActuator(Actuator):
         self._ready()
         self._command(Command.SET_TELEMETRY, value)
 
+    def ping(self) -> float:
+        """One HEARTBEAT round trip (command sent to ACK handled), in seconds of the actuator's clock."""
+        self._ready()
+        t0 = self.clock.now()
+        self._command(Command.HEARTBEAT)
+        return self.clock.now() - t0
+
     def status(self) -> Telemetry:
         """The latest accepted telemetry (asks for one if none has come yet)."""
         self._ready()
@@ -292,6 +306,7 @@ class SerialActuator(Actuator):
             pass
         with self._lock:
             self._hello = None
+            self._rx_seq = None   # the flush may have eaten frames: no gap to count
         self._command(Command.HELLO)
         if not self._wait(lambda: self._hello is not None, self.ack_timeout_s * 2):
             raise ProtocolError(f"device on {self.source} acknowledged HELLO but sent no HELLO reply; is it "
@@ -450,7 +465,7 @@ class SerialActuator(Actuator):
             elif frame.type == Message.EVENT:
                 event = DeviceEvent.from_payload(frame.payload, t)
                 self._events.append(event)
-                if event.event == Event.BOOT:
+                if event.event == Event.BOOT and self.info is not None:   # a boot before first contact is no reset
                     self._counts["seq_gaps"] -= gap   # a rebooted device starts counting at 0 again
                     self._on_reset("firmware reset (EVENT BOOT)", t)
             elif frame.type == Message.HELLO:

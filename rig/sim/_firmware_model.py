@@ -28,15 +28,16 @@ FIRMWARE_BUILD = 1
 STROKE_UM = 50_000           # mechanical stroke (end stops at 0 and here)
 DEFAULT_MIN_UM = 1_000       # soft limits at boot
 DEFAULT_MAX_UM = 49_000
-DEFAULT_MAX_SPEED_UM_S = 20_000
+DEFAULT_MAX_SPEED_UM_S = 15_000
 HOMING_SPEED_UM_S = 5_000
 DEFAULT_GAINS = (0.6, 1.0, 0.004)  # kp (output per um), ki (per um s), kd (per um/s)
 CONTROL_DT_S = 0.001
 ACCEL_UM_S2 = 50_000         # setpoint acceleration of the trapezoidal profile
 FEEDFORWARD_PER_UM_S = 255 / 20_000   # output per um/s of setpoint speed (full drive ~ 20 mm/s)
-REACHED_UM = 30              # |position - target| that counts as reached once the ramp is done
+REACHED_UM = 50              # |position - target| that counts as reached once the ramp is done
 STALL_WINDOW_S = 0.3
-STALL_UM = 100               # saturated output with less motion than this over the window is a stall
+STALL_OUTPUT = 250           # |output| at or above this counts as saturated
+STALL_UM = 300               # saturated output with less motion than this over the window is a stall
 LIMIT_MARGIN_UM = 1_000      # measured position beyond a soft limit by more than this is a fault
 ADC_AT_0, ADC_AT_STROKE = 20, 1003   # the pot's usable span; outside 5..1018 the sensor is broken
 
@@ -312,7 +313,7 @@ class FirmwareModel:
             self.state = State.HOLDING
             self._send_event(Event.REACHED)
         # Stall: output saturated while the rod moves less than STALL_UM for STALL_WINDOW_S.
-        if abs(out) >= 255:
+        if abs(out) >= STALL_OUTPUT:
             if self._stall_t is None or abs(pos - self._stall_ref_um) >= STALL_UM:
                 self._stall_t, self._stall_ref_um = self.t_s, pos
             elif self.t_s - self._stall_t >= STALL_WINDOW_S:
