@@ -1,0 +1,155 @@
+"""One analysis of one frame table (or dataset): comparison, hysteresis, backlash, as-built fit, truth errors."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from rig.analysis._backlash import backlash, engaged_mask, hysteresis, public
+from rig.analysis._compare import PERCENT_FLOOR_DEG, add_model_columns, comparison, truth_errors
+from rig.analysis._frames import prepare_frames
+from rig.analysis._identify import Identification, identify
+from rig.model import Design, SliderCrank
+
+#: Per-frame columns written to the report's CSV (inputs first, then results).
+RESULT_COLUMNS = (
+    "frame", "t_s", "phase", "cycle", "direction", "stroke_mm", "theta1_deg", "theta2_deg", "theta3_deg",
+    "theta1_model_deg", "theta2_model_deg", "theta3_model_deg", "err1_deg", "err2_deg", "err3_deg",
+    "pct1", "pct2", "pct3", "pred3_deg", "resid1_deg", "resid2_deg", "resid3_deg",
+    "engaged1", "engaged2", "engaged3", "truth_theta1_deg", "truth_theta2_deg", "truth_theta3_deg",
+    "missing", "flags", "impossible",
+)
+
+
+@dataclass
+class Analysis:
+    """Everything `rig analyze` reports about one dataset; :meth:`summary` is the `--json` object."""
+
+    source: str
+    status: str
+    design: Design
+    geometry: SliderCrank
+    frames: pd.DataFrame                       # per-frame results (RESULT_COLUMNS and more)
+    comparison: dict
+    hysteresis: dict
+    backlash: dict
+    identification: Identification | None
+    truth: dict | None                         # ds.truth (sim only)
+    truth_errors: dict | None
+    problems: list[str] = field(default_factory=list)
+
+    @property
+    def valid_frames(self) -> int:
+        return int(np.isfinite(self.frames[["theta1_deg", "theta2_deg", "theta3_deg"]].to_numpy()).all(axis=1).sum())
+
+    def summary(self) -> dict:
+        """The `--json` object: the brief's keys first, then the splits, the fit, truth and what was skipped."""
+        c = self.comparison
+        keys = ("rms_error_deg", "max_abs_error_deg", "max_error_percent")
+
+        def joint(j):
+            s = c[f"theta{j}"]
+            out = {k: s[k] for k in keys}
+            out.update({k: s[k] for k in ("mean_error_deg", "mean_error_percent", "frames", "percent_excluded_frames")})
+            out["extension"] = {k: s["extension"][k] for k in keys + ("frames",)}
+            out["retraction"] = {k: s["retraction"][k] for k in keys + ("frames",)}
+            return out
+        ident = self.identification
+        identified_design = None
+        if ident is not None and ident.design is not None:
+            identified_design = {k: v["value"] for k, v in ident.variables.items()}
+        result = {
+            "status": self.status,
+            "frames": int(len(self.frames)),
+            "valid_frames": self.valid_frames,
+            "theta2": joint(2),
+            "theta3": joint(3),
+            "hysteresis_deg": {k: v["gap"] for k, v in self.hysteresis.items()},
+            "backlash_deg": {k: v["gap"] for k, v in self.backlash.items()},
+            "identified_design": identified_design,
+            "dataset": self.source,
+            "theta1": joint(1),
+            "percent_error_definition": f"100*|meas-model|/|model| per frame, frames with |model| >= "
+                                        f"{PERCENT_FLOOR_DEG:g} deg; model at the measured theta1 (theta1: "
+                                        "slider-crank from the stroke)",
+            "hysteresis": {k: public(v) for k, v in self.hysteresis.items()},
+            "backlash": {k: public(v) for k, v in self.backlash.items()},
+            "identification": ident.to_json() if ident is not None else None,
+            "truth_errors": self.truth_errors,
+            "truth_check": self.truth_check(),
+            "skipped": list(self.problems),
+        }
+        return result
+
+    def truth_check(self) -> dict | None:
+        """Backlash and identified variables against the simulated truth (ds.truth), when there is one."""
+        if not self.truth:
+            return None
+        out: dict = {"backlash": {}, "variables": {}}
+        for key, true_b in (self.truth.get("backlash_deg") or {}).items():
+            est = self.backlash.get(key, {}).get("gap")
+            out["backlash"][key] = {"truth": true_b, "estimate": est,
+                                    "relative_error": (None if est is None or not true_b
+                                                       else abs(est - true_b) / abs(true_b))}
+        ident = self.identification
+        if ident is not None:
+            true_values = dict(self.truth.get("design") or {})
+            true_values.update(self.truth.get("actuator_geometry") or {})
+            for key, true_b in (self.truth.get("backlash_deg") or {}).items():
+                true_values[f"b{key[-1]}_deg"] = true_b
+            for k, v in ident.variables.items():
+                if k in true_values:
+                    t = float(true_values[k])
+                    out["variables"][k] = {"truth": t, "value": v["value"], "ci95": v["ci95"],
+                                           "within_ci": bool(v["ci95"][0] <= t <= v["ci95"][1]),
+                                           "identified": v["identified"]}
+        return out
+
+
+def analyze_frames(frames: pd.DataFrame, design: Design, geometry: SliderCrank | None = None, *,
+                   source: str = "<frames>", status: str = "complete", truth: dict | None = None,
+                   problems: list[str] | None = None, identify_design: bool = True) -> Analysis:
+    """Analyse a DATASET.md frame table against ``design`` and the stroke → θ1 ``geometry``."""
+    geometry = geometry or SliderCrank()
+    df, found = prepare_frames(frames, design)
+    problems = list(problems or []) + found
+    add_model_columns(df, design, geometry)
+    comp = comparison(df)
+    hyst = hysteresis(df)
+    back = backlash(df)
+    for j in (1, 2, 3):
+        df[f"engaged{j}"] = back[f"theta{j}"]["engaged"]
+        if back[f"theta{j}"]["gap"] is None:
+            problems.append(f"theta{j}: no backlash estimate (needs both extension and retraction over the same "
+                            f"range; got {back[f'theta{j}']['frames_extension']} extension / "
+                            f"{back[f'theta{j}']['frames_retraction']} retraction frames)")
+    ident = None
+    if identify_design and len(df):
+        start = {j: back[f"theta{j}"]["gap"] for j in (1, 2, 3)}
+        ident = identify(df, design, geometry, {j: df[f"engaged{j}"].to_numpy() for j in (1, 2, 3)}, start)
+        if not ident.success:
+            problems.append(f"as-built fit: {ident.message}")
+    return Analysis(source, status, design, geometry, df, comp, hyst, back, ident, truth, truth_errors(df), problems)
+
+
+def analyze_dataset(path: str | Path, *, identify_design: bool = True, frames: pd.DataFrame | None = None,
+                    extra_problems: list[str] | None = None) -> Analysis:
+    """Open a dataset (rig.data.open_dataset) and analyse it; ``frames`` replaces its table (e.g. re-detected)."""
+    from rig.data import open_dataset
+
+    ds = open_dataset(path)
+    geometry = SliderCrank.from_json(ds.actuator_geometry) if ds.actuator_geometry else SliderCrank()
+    problems = list(ds.problems) + list(extra_problems or [])
+    if not ds.actuator_geometry:
+        problems.append("manifest has no actuator_geometry: default SliderCrank used for theta1 from the stroke")
+    table = ds.frames if frames is None else frames
+    return analyze_frames(table, ds.design, geometry, source=str(ds.path), status=ds.status, truth=ds.truth,
+                          problems=problems, identify_design=identify_design)
+
+
+def _finite(x) -> float | None:
+    return float(x) if x is not None and math.isfinite(x) else None

@@ -1,0 +1,225 @@
+"""As-built identification: the printed linkage's design variables, slider-crank and backlash from measured angles.
+
+Model, per frame i with motion direction s_i = ±1 (rig.analysis._frames) and the three chained predictors:
+
+    θ1_meas = θ1_sc(stroke; rb, β, h, Lc, u0)        − s_i·b1/2
+    θ2_meas = θ2_kin(θ1_meas; d1, d2, φ1, φ2)         − s_i·b2/2
+    θ3_meas = θ3_kin(θ1_meas, θ2_meas; d3, d4, φ3, φ4) − s_i·b3/2
+
+(l1, l2, l3, c1, c2 are held at the design's values: the brief's design variables are d1..d4, φ1..φ4.)
+Only frames past the play take-up (rig.analysis._backlash.engaged_mask) enter a channel.
+
+Identifiability. Not every variable can be separated from θ data: each loop maps a 37° θ1 sweep to a smooth
+curve, and e.g. ∂θ2/∂φ2 = 1 is a pure offset that trades with the other three loop-1 variables; the five slider-crank
+numbers give one monotone curve over 7 mm. So the estimator is **regularised toward nominal** (a Gaussian prior
+whose σ is the manufacturing tolerance ``TOLERANCES``): it minimises
+
+    Σ_channels Σ_i (r_i / σ_channel)²  +  Σ_k ((p_k − p_k,nominal) / τ_k)²
+
+with scipy.optimize.least_squares in the scaled variables z = (p − p_nom)/τ. σ_channel is the residual RMS of the
+channel (re-estimated after a first fit: the "residual variance"). The covariance is the inverse of JᵀJ of the
+whitened residuals *and* the prior rows at the optimum (Gauss-Newton / Laplace approximation), so a 95 % interval is
+p ± 1.96·√C_kk. What the data determine is reported separately: the singular values of the data-only Jacobian
+(scaled by τ: a value > 1 means that direction is pinned tighter than the tolerance), and per variable the
+data share 1 − C_kk/τ_k² (0: prior only, 1: data only). A variable is "identified" when its data share is
+≥ ``IDENTIFIED_SHARE``; the rest stay essentially nominal, and their intervals are the prior's.
+The backlash widths have no prior (bounded ≥ 0).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+from scipy.optimize import least_squares
+
+from rig.analysis._predict import theta1_from_stroke, theta2_from_theta1, theta3_from_theta12
+from rig.errors import ConfigError, DesignError
+from rig.model import DESIGN_VARIABLES, Design, SliderCrank
+
+SLIDER_VARIABLES: tuple[str, ...] = ("rb_mm", "beta_deg", "h_mm", "lc_mm", "u0_mm")
+BACKLASH_VARIABLES: tuple[str, ...] = ("b1_deg", "b2_deg", "b3_deg")
+#: Prior σ of each variable around its nominal value: what a 3D-printed part and its assembly plausibly deviate.
+TOLERANCES: dict[str, float] = {
+    "d1": 0.5, "d2": 0.5, "d3": 0.5, "d4": 0.5, "phi1": 2.0, "phi2": 2.0, "phi3": 2.0, "phi4": 2.0,
+    "rb_mm": 0.5, "beta_deg": 2.0, "h_mm": 0.5, "lc_mm": 0.5, "u0_mm": 0.5,
+}
+IDENTIFIED_SHARE = 0.5
+MAX_FIT_FRAMES = 20000
+#: Whitened residual given to a frame whose pose the trial parameters cannot assemble.
+UNASSEMBLED_RESIDUAL = 30.0
+
+
+@dataclass
+class Identification:
+    """Result of :func:`identify`: scipy-style fields plus one row per variable."""
+
+    success: bool
+    message: str
+    variables: dict[str, dict] = field(default_factory=dict)   # name -> nominal, value, std, ci95, share, identified
+    design: Design | None = None
+    slider_crank: object | None = None
+    sigma_deg: dict[str, float] = field(default_factory=dict)    # residual RMS per channel
+    singular_values: list[float] = field(default_factory=list)
+    frames_used: dict[str, int] = field(default_factory=dict)
+    cost: float = math.nan
+    nfev: int = 0
+
+    def to_json(self) -> dict:
+        return {
+            "success": self.success, "message": self.message,
+            "method": "regularised least squares toward nominal (prior sigma = tolerance); 95% CI = 1.96 sigma "
+                      "from (J^T J)^-1 of whitened residuals + prior at the optimum",
+            "variables": self.variables,
+            "identified": [k for k, v in self.variables.items() if v["identified"]],
+            "held_by_prior": [k for k, v in self.variables.items() if not v["identified"]],
+            "residual_sigma_deg": self.sigma_deg,
+            "data_singular_values": self.singular_values,
+            "frames_used": self.frames_used,
+            "design": self.design.to_json() if self.design else None,
+            "actuator_geometry": self.slider_crank.to_json() if self.slider_crank else None,
+        }
+
+
+def _names():
+    return DESIGN_VARIABLES + SLIDER_VARIABLES + BACKLASH_VARIABLES
+
+
+def identify(df: pd.DataFrame, design: Design, geometry, engaged: dict[int, np.ndarray],
+             backlash_start_deg: dict[int, float] | None = None, tolerances: dict[str, float] | None = None,
+             fit: tuple[str, ...] | None = None) -> Identification:
+    """Fit the as-built variables to a prepared frame table (rig.analysis._compare.add_model_columns applied).
+
+    ``engaged[j]`` selects channel j's frames; ``fit`` restricts the fitted variables (the others held at nominal;
+    default: all). ``tolerances`` overrides ``TOLERANCES``.
+    """
+    tol = dict(TOLERANCES, **(tolerances or {}))
+    names = _names()
+    fit = tuple(names if fit is None else fit)
+    unknown = set(fit) - set(names)
+    if unknown:
+        raise ConfigError(f"identify: unknown variable(s) {', '.join(sorted(unknown))}; expected {', '.join(names)}")
+    nominal = {**dict(zip(DESIGN_VARIABLES, design.variables())),
+               **{k: getattr(geometry, k) for k in SLIDER_VARIABLES},
+               **{f"b{j}_deg": max(float((backlash_start_deg or {}).get(j) or 0.0), 0.0) for j in (1, 2, 3)}}
+    # Channels: θ1 needs the stroke (telemetry); without it the slider-crank and b1 are not fitted.
+    has_stroke = np.isfinite(df["stroke_mm"].to_numpy()).sum() >= 3
+    channels = (1, 2, 3) if has_stroke else (2, 3)
+    if not has_stroke:
+        fit = tuple(k for k in fit if k not in SLIDER_VARIABLES + ("b1_deg",))
+    scale = np.array([tol.get(k, 1.0) for k in fit])
+    has_prior = np.array([k not in BACKLASH_VARIABLES for k in fit])
+    p0 = np.array([nominal[k] for k in fit])
+    prior_centre = np.where(has_prior, p0, 0.0)
+    # One set of frames for all channels (each past its play take-up), so that a frame's residuals can be whitened
+    # together: θ1 and θ2 share the J2 marker and θ3's predictor takes the measured θ2, so their noise correlates.
+    m = np.ones(len(df), bool)
+    for j in channels:
+        m &= np.asarray(engaged[j], bool) & np.isfinite(df[f"theta{j}_deg"].to_numpy())
+    m &= np.isfinite(df[["theta1_deg", "theta2_deg"]].to_numpy()).all(axis=1)
+    if has_stroke:
+        m &= np.isfinite(df["stroke_mm"].to_numpy())
+    r = np.flatnonzero(m)
+    if r.size > MAX_FIT_FRAMES:   # evenly subsampled: the CI honestly reflects the frames actually used
+        r = r[np.linspace(0, r.size - 1, MAX_FIT_FRAMES).astype(int)]
+    th1m = np.radians(df["theta1_deg"].to_numpy()[r])
+    th2m = np.radians(df["theta2_deg"].to_numpy()[r])
+    th3m = np.radians(df["theta3_deg"].to_numpy()[r])
+    stroke = df["stroke_mm"].to_numpy()[r]
+    sgn = df["direction"].to_numpy().astype(float)[r]
+    frames_used = {"frames": int(r.size), "channels": [f"theta{j}" for j in channels]}
+    if r.size < 2 * len(fit):
+        return Identification(False, f"only {r.size} frame(s) with all measured angles past the play take-up; "
+                              f"need at least {2 * len(fit)}", frames_used=frames_used)
+
+    def unpack(p):
+        values = dict(nominal)
+        values.update(zip(fit, p))
+        return values
+
+    def build(values):
+        d = design.with_variables([values[k] for k in DESIGN_VARIABLES], name=f"{design.name}-as-built")
+        sc = SliderCrank(**{k: values[k] for k in SLIDER_VARIABLES})
+        return d, sc
+
+    def channel_residuals(p):
+        """(frames, channels) residuals in degrees, or None when the trial parameters are not a valid design."""
+        values = unpack(p)
+        try:
+            d, sc = build(values)
+        except (DesignError, ConfigError):
+            return None
+        cols = []
+        if has_stroke:
+            pred = theta1_from_stroke(sc, stroke) - sgn * math.radians(values["b1_deg"]) / 2
+            cols.append(th1m - pred)
+        pred = theta2_from_theta1(d, th1m) - sgn * math.radians(values["b2_deg"]) / 2
+        cols.append(th2m - pred)
+        pred = theta3_from_theta12(d, th1m, th2m) - sgn * math.radians(values["b3_deg"]) / 2
+        cols.append(th3m - pred)
+        return np.degrees(np.column_stack(cols))
+
+    whiten = np.eye(len(channels)) / 0.1   # inverse Cholesky factor of the per-frame residual covariance
+
+    def whitened(z):
+        p = p0 + z * scale
+        res = channel_residuals(p)
+        if res is None:
+            data = np.full(r.size * len(channels), UNASSEMBLED_RESIDUAL)
+        else:
+            data = np.nan_to_num(res @ whiten.T, nan=UNASSEMBLED_RESIDUAL).ravel()
+        prior = ((p - prior_centre) / scale)[has_prior]
+        return np.concatenate([data, prior])
+
+    lower = np.where(has_prior, -np.inf, -p0 / scale)   # backlash ≥ 0
+    z = np.zeros(len(fit))
+    res = None
+    nfev = 0
+    cov_res = None
+    for _ in range(4):   # refit with the residual covariance (the "residual variance") until it settles
+        res = least_squares(whitened, z, bounds=(lower, np.full(len(fit), np.inf)), x_scale=1.0, method="trf")
+        nfev += res.nfev
+        z = res.x
+        resid = channel_residuals(p0 + z * scale)
+        if resid is None:
+            break
+        ok = np.isfinite(resid).all(axis=1)
+        new = np.cov(resid[ok].T) + 1e-10 * np.eye(len(channels))
+        settled = cov_res is not None and np.allclose(np.sqrt(np.diag(new)), np.sqrt(np.diag(cov_res)), rtol=0.03)
+        cov_res = new
+        whiten = np.linalg.inv(np.linalg.cholesky(cov_res))
+        if settled:
+            break
+    res = least_squares(whitened, z, bounds=(lower, np.full(len(fit), np.inf)), x_scale=1.0, method="trf")
+    nfev += res.nfev
+    p = p0 + res.x * scale
+    J = res.jac
+    n_data = J.shape[0] - int(has_prior.sum())
+    jd = J[:n_data]
+    try:
+        cov_z = np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        cov_z = np.linalg.pinv(J.T @ J)
+    svals = np.linalg.svd(jd, compute_uv=False).tolist() if n_data else []
+    values = unpack(p)
+    variables = {}
+    for i, k in enumerate(fit):
+        std = float(np.sqrt(max(cov_z[i, i], 0.0)) * scale[i])
+        share = float(1.0 - cov_z[i, i]) if has_prior[i] else 1.0
+        variables[k] = {"nominal": float(nominal[k]) if has_prior[i] else None, "value": float(p[i]),
+                        "deviation": float(p[i] - nominal[k]) if has_prior[i] else None,
+                        "std": std, "ci95": [float(p[i] - 1.96 * std), float(p[i] + 1.96 * std)],
+                        "tolerance": float(scale[i]) if has_prior[i] else None,
+                        "data_share": share, "identified": bool(share >= IDENTIFIED_SHARE)}
+    try:
+        d, sc = build(values)
+    except (DesignError, ConfigError):
+        d = sc = None
+    sigma = np.sqrt(np.diag(cov_res)) if cov_res is not None else np.full(len(channels), np.nan)
+    corr = (cov_res / np.outer(sigma, sigma)).round(3).tolist() if cov_res is not None else None
+    frames_used["residual_correlation"] = corr
+    return Identification(bool(res.success), str(res.message), variables, d, sc,
+                          {f"theta{j}": float(v) for j, v in zip(channels, sigma)}, svals, frames_used,
+                          float(res.cost), int(nfev))

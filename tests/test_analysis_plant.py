@@ -1,0 +1,87 @@
+"""A synthetic frame table from rig.model and the DATASET.md plant (as-built linkage + chained play operators).
+
+The other tests/test_analysis_*.py import :func:`synthetic_frames` from here; the tests below check the plant itself.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+
+from rig.model import SliderCrank, load_design, solve_kappa
+from rig.analysis._predict import theta3_from_theta12
+
+AS_BUILT = {"d1": 0.3, "d2": -0.25, "d3": 0.2, "d4": -0.3, "phi1": 1.0, "phi2": -1.2, "phi3": 0.8, "phi4": 1.5}
+AS_BUILT_CRANK = {"rb_mm": 0.2, "beta_deg": -1.0, "lc_mm": -0.2, "u0_mm": 0.1}
+BACKLASH_DEG = {1: 0.6, 2: 1.2, 3: 1.5}
+
+
+def play(x, width):
+    """The play (backlash) operator: the output stays within ±width/2 of the input and moves only when pushed."""
+    y = np.empty_like(x)
+    prev = x[0]
+    for i, xi in enumerate(x):
+        prev = min(max(prev, xi - width / 2), xi + width / 2)
+        y[i] = prev
+    return y
+
+
+def synthetic_frames(*, cycles=3, fps=60.0, speed_mm_s=3.5, hold_s=0.3, theta1_end_deg=36.0,
+                     deviations=AS_BUILT, crank_deviations=AS_BUILT_CRANK, backlash_deg=BACKLASH_DEG,
+                     noise_deg=0.05, stroke_noise_mm=0.005, seed=0, design_name="paper-optimized"):
+    """(frame table, nominal design, nominal SliderCrank, truth dict) for triangle extend/retract cycles."""
+    rng = np.random.default_rng(seed)
+    nominal = load_design(design_name)
+    crank = SliderCrank()
+    built = nominal.with_variables([getattr(nominal, k) + deviations.get(k, 0.0)
+                                    for k in ("d1", "d2", "d3", "d4", "phi1", "phi2", "phi3", "phi4")], "as-built")
+    built_crank = SliderCrank(**{k: v + crank_deviations.get(k, 0.0) for k, v in crank.to_json().items()})
+    u_end = float(built_crank.stroke_from_theta1(math.radians(theta1_end_deg)))
+    u_start = built_crank.u0_mm
+    # Stroke profile: hold, extend, hold, retract, ... (the actuator's own lag is in the telemetry, not modelled).
+    dt = 1.0 / fps
+    n_move = int(round((u_end - u_start) / speed_mm_s * fps))
+    n_hold = int(round(hold_s * fps))
+    u, phase, cycle = [], [], []
+    for c in range(cycles):
+        for seg, values in (("hold", np.full(n_hold, u_start)), ("extend", np.linspace(u_start, u_end, n_move)),
+                            ("hold", np.full(n_hold, u_end)), ("retract", np.linspace(u_end, u_start, n_move))):
+            u.extend(values)
+            phase.extend([seg] * len(values))
+            cycle.extend([c] * len(values))
+    u = np.asarray(u)
+    th1 = play(built_crank.theta1_from_stroke(u), math.radians(backlash_deg[1]))
+    th2k, _, _, _ = solve_kappa(built, th1)
+    th2 = play(th2k, math.radians(backlash_deg[2]))
+    th3 = play(theta3_from_theta12(built, th1, th2), math.radians(backlash_deg[3]))
+    n = len(u)
+    meas = [np.degrees(t) + rng.normal(0, noise_deg, n) for t in (th1, th2, th3)]
+    df = pd.DataFrame({
+        "frame": np.arange(n), "t_s": np.arange(n) * dt, "phase": phase, "cycle": cycle,
+        "stroke_cmd_mm": u, "stroke_mm": u + rng.normal(0, stroke_noise_mm, n),
+        "theta1_deg": meas[0], "theta2_deg": meas[1], "theta3_deg": meas[2],
+        "missing": "", "flags": "", "image": "",
+        "truth_theta1_deg": np.degrees(th1), "truth_theta2_deg": np.degrees(th2), "truth_theta3_deg": np.degrees(th3),
+        "truth_stroke_mm": u,
+    })
+    truth = {"design": built.to_json(), "actuator_geometry": built_crank.to_json(),
+             "backlash_deg": {f"theta{j}": b for j, b in backlash_deg.items()}}
+    return df, nominal, crank, truth
+
+
+def test_play_operator_lags_its_input_by_half_the_width_each_way():
+    x = np.concatenate([np.linspace(0, 10, 101), np.linspace(10, 0, 101)])
+    y = play(x, 2.0)
+    assert np.allclose(y[30:100], x[30:100] - 1.0)
+    assert np.allclose(y[130:200], x[130:200] + 1.0)
+    assert np.all(np.abs(y - x) <= 1.0 + 1e-12)
+
+
+def test_synthetic_plant_without_deviations_follows_the_nominal_model():
+    df, nominal, _, _ = synthetic_frames(cycles=1, deviations={}, crank_deviations={}, backlash_deg={1: 0, 2: 0, 3: 0},
+                                         noise_deg=0.0)
+    th2, th3, _, _ = solve_kappa(nominal, np.radians(df["truth_theta1_deg"].to_numpy()))
+    assert np.allclose(np.degrees(th2), df["truth_theta2_deg"], atol=1e-9)
+    assert np.allclose(np.degrees(th3), df["truth_theta3_deg"], atol=1e-9)
