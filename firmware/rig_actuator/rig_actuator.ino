@@ -1,0 +1,116 @@
+/* rig_actuator.ino: Arduino Uno firmware of the rig's linear actuator (docs/firmware.md, docs/wiring.md).
+ *
+ * This file only binds the hardware: it fills in the hal (hal.h) and runs the loop. The logic lives in
+ * protocol.c (framing, commands) and controller.c (position control, safety), which host tests compile too.
+ * Plain C++: no Arduino-IDE generated prototypes are needed.
+ */
+#include <Arduino.h>
+#include <avr/interrupt.h>
+#include <util/atomic.h>
+
+#include "hal.h"
+#include "rig_config.h"
+#include "controller.h"
+#include "protocol.h"
+
+static const uint8_t PIN_IN1 = 5; /* OC0B: PWM here (IN2 low) extends the rod */
+static const uint8_t PIN_IN2 = 6; /* OC0A: PWM here (IN1 low) retracts it */
+
+/* ADC0 oversampling: the ADC converts back to back (one conversion ~104 us at prescaler 128, so ~9 per
+ * control period), the interrupt accumulates, and the control loop takes the mean. */
+static volatile uint32_t adc_sum;
+static volatile uint8_t adc_count;
+static uint16_t adc_last_x16;
+
+ISR(ADC_vect)
+{
+    uint16_t v = ADC;
+    if (adc_count < 255) {
+        adc_sum += v;
+        adc_count++;
+    }
+    ADCSRA |= _BV(ADSC); /* start the next conversion */
+}
+
+static uint32_t hal_millis(void) { return millis(); }
+
+static uint16_t hal_read_position_x16(void)
+{
+    uint32_t sum;
+    uint8_t n;
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+        sum = adc_sum;
+        n = adc_count;
+        adc_sum = 0;
+        adc_count = 0;
+    }
+    if (n > 0)
+        adc_last_x16 = (uint16_t)((sum * 16UL + n / 2) / n);
+    return adc_last_x16;
+}
+
+static void hal_set_output(int16_t out)
+{
+    if (out > RIG_OUTPUT_MAX) out = RIG_OUTPUT_MAX;
+    if (out < -RIG_OUTPUT_MAX) out = -RIG_OUTPUT_MAX;
+    /* Low side first so the two inputs are never driven at once. */
+    if (out > 0) {
+        analogWrite(PIN_IN2, 0);
+        analogWrite(PIN_IN1, out);
+    } else if (out < 0) {
+        analogWrite(PIN_IN1, 0);
+        analogWrite(PIN_IN2, -out);
+    } else {
+        analogWrite(PIN_IN1, 0);
+        analogWrite(PIN_IN2, 0);
+    }
+}
+
+static void hal_serial_write(const uint8_t *buf, uint8_t len) { Serial.write(buf, len); }
+
+static int16_t hal_serial_read(void) { return (int16_t)Serial.read(); }
+
+static const rig_hal_t hal = {
+    hal_millis, hal_read_position_x16, hal_set_output, hal_serial_write, hal_serial_read,
+};
+
+static rig_controller_t controller;
+static rig_protocol_t protocol;
+static uint32_t next_tick_us;
+
+static void adc_start(void)
+{
+    ADMUX = _BV(REFS0); /* AVCC reference, channel 0 (A0), right-adjusted */
+    /* One blocking conversion so the first control step has a reading. */
+    adc_last_x16 = (uint16_t)(analogRead(A0) * 16);
+    ADCSRA = _BV(ADEN) | _BV(ADIE) | _BV(ADPS2) | _BV(ADPS1) | _BV(ADPS0) | _BV(ADSC);
+}
+
+void setup()
+{
+    /* Motor off before anything else. */
+    pinMode(PIN_IN1, OUTPUT);
+    pinMode(PIN_IN2, OUTPUT);
+    digitalWrite(PIN_IN1, LOW);
+    digitalWrite(PIN_IN2, LOW);
+    Serial.begin(RIG_BAUD);
+    adc_start();
+    controller_init(&controller, &hal);
+    protocol_init(&protocol, &hal, &controller);
+    next_tick_us = micros();
+}
+
+void loop()
+{
+    protocol_poll(&protocol);
+    uint32_t now_us = micros();
+    if ((int32_t)(now_us - next_tick_us) >= 0) {
+        next_tick_us += RIG_CONTROL_PERIOD_US;
+        /* Fell far behind (should not happen): restart the cadence instead of bursting. */
+        if ((int32_t)(now_us - next_tick_us) > (int32_t)(10 * RIG_CONTROL_PERIOD_US))
+            next_tick_us = now_us + RIG_CONTROL_PERIOD_US;
+        uint8_t event = controller_step(&controller);
+        if (event)
+            protocol_send_event(&protocol, event);
+    }
+}
