@@ -91,7 +91,13 @@ class SimTransport:
             self.firmware.boot(self.clock.now())
 
     # --- the pyserial-like interface -----------------------------------------------------------------------
+    def sync(self) -> None:
+        """Run the device up to clock.now() (it runs on even while the host is away or the port is gone)."""
+        with self._lock:
+            self._step()
+
     def open(self) -> None:
+        self.sync()
         if self._vanished:
             raise serial.SerialException("sim port vanished")
         self.is_open = True
@@ -106,8 +112,8 @@ class SimTransport:
 
     def write(self, data: bytes) -> int:
         with self._lock:
+            self._step()       # the device runs on whatever happens to the port
             self._check()
-            self._step()
             now = self.clock.now()
             self.bytes_to_device += len(data)
             if self._drop_host:
@@ -121,8 +127,8 @@ class SimTransport:
     def read_timed(self) -> list[tuple[float, bytes]]:
         """The chunks that have arrived by now, each with its arrival time (non-blocking)."""
         with self._lock:
-            self._check()
             self._step()
+            self._check()
             now = self.clock.now()
             out = []
             while self._to_host and self._to_host[0][0] <= now:
@@ -149,7 +155,7 @@ class SimTransport:
         if not fw.outbox:
             return
         for t_emit, frame in fw.outbox:
-            if t_emit < self._silent_until_s:
+            if t_emit < self._silent_until_s or self._vanished:
                 continue
             if self._drop:
                 self._drop -= 1

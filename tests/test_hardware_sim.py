@@ -1,0 +1,361 @@
+"""The real driver (SerialActuator) against the in-process firmware model, on a virtual clock: deterministic, fast."""
+
+import pytest
+
+import rig.sim._firmware_model as fm
+from rig.errors import ActuatorFault, DeviceTimeout, DeviceUnavailable, ProtocolError
+from rig.hardware import (Command, Event, Fault, HostEvent, OutOfRangeError, State, VirtualClock, encode_frame,
+                          open_actuator)
+from rig.hardware._framing import FrameDecoder
+from rig.hardware._messages import Ack
+
+
+def connected(url="sim://?start_mm=5", **kw):
+    clock = VirtualClock()
+    act = open_actuator(url, clock=clock, **kw)
+    act.connect()
+    return act, clock
+
+
+def record_sent_telemetry(act):
+    """Every (device time, position) the firmware model really sent, before any injected corruption."""
+    sent = set()
+    original = act.firmware._send_telemetry
+
+    def spy():
+        sent.add((act.firmware._ms(), int(round(act.firmware.position_um))))
+        original()
+
+    act.firmware._send_telemetry = spy
+    return sent
+
+
+def run_for(act, clock, seconds, step_s=0.01):
+    out = []
+    for _ in range(int(round(seconds / step_s))):
+        clock.sleep(step_s)
+        out += act.poll()
+    return out
+
+
+def test_connect_reports_the_firmware_and_labels_the_source():
+    act, _ = connected("sim://?lag_ms=30&start_mm=5")
+    assert act.info.firmware == fm.FIRMWARE_NAME and act.info.protocol == 1
+    assert act.info.source == "sim://?lag_ms=30&start_mm=5" == act.source
+    tel = act.status()
+    assert tel.state is State.IDLE and abs(tel.position_mm - 5.0) < 0.05
+
+
+@pytest.mark.parametrize("target_mm, speed", [(20.0, 10.0), (1.5, 15.0), (12.345, 2.0)])
+def test_a_move_settles_within_a_tenth_of_a_millimetre(target_mm, speed):
+    act, clock = connected("sim://?start_mm=5&load=0.15&backlash_mm=0.05")
+    reached = act.move_to(target_mm, speed)
+    assert abs(reached - target_mm) <= 0.1
+    act.poll()                                                 # drop the telemetry of the move itself
+    later = run_for(act, clock, 1.0)
+    assert all(abs(t.position_mm - target_mm) <= 0.1 for t in later)
+    assert abs(act.plant.rod_um / 1000 - target_mm) <= 0.1   # the truth, not only what the pot says
+    assert act.status().state is State.HOLDING
+
+
+def test_moving_to_a_soft_limit_never_overshoots_it():
+    act, clock = connected("sim://?start_mm=5&load=0&lag_ms=40")
+    act.set_limits(2.0, 30.0, 15.0)
+    act.start_move(30.0, 15.0)
+    tel = run_for(act, clock, 3.0)
+    assert max(t.position_mm for t in tel) <= 30.0 + 0.1
+    assert all(t.target_mm <= 30.0 for t in tel)
+    assert not any(t.faults for t in tel)
+
+
+def test_the_virtual_clock_run_is_deterministic():
+    def trace():
+        act, clock = connected("sim://?start_mm=5&seed=3")
+        act.start_move(25.0, 12.0)
+        return [(t.t_device_s, t.t_host_s, t.position_mm, t.output) for t in run_for(act, clock, 2.0)]
+    assert trace() == trace()
+
+
+def test_telemetry_arrives_at_50_hz_with_host_timestamps_on_the_clock():
+    act, clock = connected()
+    act.poll()
+    tel = run_for(act, clock, 1.0)
+    assert 48 <= len(tel) <= 52
+    assert all(0 <= b.t_host_s - a.t_host_s < 0.05 for a, b in zip(tel, tel[1:]))
+    assert act.stats["seq_gaps"] == 0
+
+
+def test_out_of_range_commands_are_refused_by_the_host_before_sending():
+    act, _ = connected()
+    sent = act.stats["frames_tx"]
+    for bad in [dict(position_mm=60.0, speed_mm_s=5.0), dict(position_mm=0.5, speed_mm_s=5.0),
+                dict(position_mm=10.0, speed_mm_s=0.0), dict(position_mm=10.0, speed_mm_s=99.0),
+                dict(position_mm=float("nan"), speed_mm_s=5.0)]:
+        with pytest.raises(OutOfRangeError):
+            act.start_move(**bad)
+    for limits in [(10.0, 5.0, 5.0), (-1.0, 20.0, 5.0), (1.0, 20.0, 0.0)]:
+        with pytest.raises(OutOfRangeError):
+            act.set_limits(*limits)
+    with pytest.raises(OutOfRangeError):
+        act.set_watchdog(10)
+    with pytest.raises(OutOfRangeError):
+        act.set_gains(-1.0, 0.0, 0.0)
+    assert act.stats["frames_tx"] == sent
+
+
+def test_out_of_range_commands_that_slip_past_the_host_are_refused_by_the_firmware():
+    act, _ = connected()
+    with pytest.raises(OutOfRangeError, match="OUT_OF_RANGE"):
+        act._command(Command.MOVE, 60_000, 5_000)
+    with pytest.raises(OutOfRangeError, match="OUT_OF_RANGE"):
+        act._command(Command.SET_WATCHDOG, 20)
+    with pytest.raises(OutOfRangeError, match="INVALID_ARG"):
+        act._command(Command.SET_LIMITS, 20_000, 10_000, 5_000)
+    assert act.status().state is State.IDLE
+
+
+def firmware_acks(frames_in):
+    model = fm.FirmwareModel(fm.ActuatorPlant(fm.PlantOptions()))
+    model.outbox.clear()
+    for raw in frames_in:
+        model.receive(raw)
+    dec = FrameDecoder()
+    frames = [f for _, wire in model.outbox for f in dec.feed(wire)]
+    return [Ack.from_payload(f.payload) for f in frames if f.type == 0x80], model
+
+
+def test_malformed_commands_get_status_codes_and_do_nothing():
+    acks, model = firmware_acks([
+        encode_frame(Command.MOVE, 1, b"\x01\x02"),        # short payload
+        encode_frame(0x42, 2),                             # unknown type
+        encode_frame(Command.STOP, 3, b"\x00"),            # payload where none belongs
+        b"\x07\x07garbage\x00",                            # not a frame at all: no ACK
+    ])
+    assert [(a.seq, a.status.name) for a in acks] == [(1, "BAD_LENGTH"), (2, "UNKNOWN_COMMAND"), (3, "BAD_LENGTH")]
+    assert model.state is State.IDLE
+
+
+def test_a_repeated_type_and_seq_is_acknowledged_again_without_running_twice():
+    move = encode_frame(Command.MOVE, 5, fm.pack(Command.MOVE, 10_000, 5_000))
+    acks, model = firmware_acks([move, move])
+    assert [a.seq for a in acks] == [5, 5] and all(a.status.name == "OK" for a in acks)
+    executed = []
+    model._execute = lambda cmd, payload: executed.append(cmd) or fm.Status.OK
+    model.receive(move)
+    assert executed == []
+
+
+def test_garbage_flipped_bits_dropped_and_truncated_frames_never_give_a_wrong_position():
+    act, clock = connected()
+    act.poll()
+    sent = record_sent_telemetry(act)
+    act.start_move(30.0, 10.0)
+    tp = act.transport
+    accepted = []
+    for i in range(40):
+        tp.inject_garbage(bytes([0xA5, i, 0x00, 0xFF, 0x13]) * 3)
+        tp.corrupt_next(2)
+        if i % 3 == 0:
+            tp.drop_next(1)
+        if i % 4 == 0:
+            tp.truncate_next(1)
+        accepted += run_for(act, clock, 0.05)
+    accepted += run_for(act, clock, 1.0)
+    stats = act.stats
+    assert stats["crc_errors"] + stats["cobs_errors"] + stats["runts"] >= 80
+    assert stats["seq_gaps"] >= 14
+    assert accepted and all((round(t.t_device_s * 1000), round(t.position_mm * 1000)) in sent for t in accepted)
+    assert abs(accepted[-1].position_mm - 30.0) <= 0.1 and act.link_problem is None
+
+
+def test_a_lost_command_is_sent_again_with_the_same_seq_and_runs_once():
+    act, _ = connected()
+    executed = []
+    original = act.firmware._execute
+    act.firmware._execute = lambda cmd, payload: executed.append(cmd) or original(cmd, payload)
+    act.transport.drop_host_next(1)
+    act.start_move(10.0, 5.0)
+    assert act.stats["retries"] == 1 and executed.count(Command.MOVE) == 1
+
+
+def test_a_slow_device_is_retried_and_its_late_acks_are_not_taken_for_new_ones():
+    act, clock = connected("sim://?start_mm=5&delay_ms=60")   # 120 ms round trip > 100 ms ACK timeout
+    executed = []
+    original = act.firmware._execute
+    act.firmware._execute = lambda cmd, payload: executed.append(cmd) or original(cmd, payload)
+    assert abs(act.move_to(8.0, 10.0) - 8.0) <= 0.1
+    assert act.stats["retries"] >= 1 and executed.count(Command.MOVE) == 1
+
+
+def test_a_device_that_never_answers_times_out_with_a_clear_error():
+    act, _ = connected()
+    act.transport.drop_host_next(10)
+    with pytest.raises(DeviceTimeout, match="no ACK to MOVE .* after 4 tries"):
+        act.start_move(10.0, 5.0)
+
+
+def test_a_silent_device_is_declared_lost_and_re_checked_when_it_speaks_again():
+    act, clock = connected()
+    act.start_move(40.0, 5.0)
+    act.transport.silence(0.6)
+    with pytest.raises(DeviceUnavailable, match="link lost"):
+        act.wait_until_settled(timeout_s=5.0)
+    assert act.link_problem is not None
+    run_for(act, clock, 0.5)
+    events = act.events()
+    kinds = [e.kind for e in events if isinstance(e, HostEvent)]
+    assert kinds[:2] == ["link_lost", "link_restored"]
+    handshakes = act.stats["frames_tx"]
+    assert act.status().state in (State.MOVING, State.HOLDING)   # re-checked: HELLO + STATUS went out first
+    assert act.stats["frames_tx"] >= handshakes + 2 and act.link_problem is None
+
+
+def test_the_port_vanishing_mid_move_is_reported_and_the_firmware_watchdog_stops_the_motor():
+    act, clock = connected()
+    act.start_move(40.0, 10.0)
+    run_for(act, clock, 0.3)
+    act.transport.vanish()
+    with pytest.raises(DeviceUnavailable, match="port went away"):
+        act.wait_until_settled(timeout_s=10.0)
+    with pytest.raises(DeviceUnavailable):
+        act.status()
+    run_for(act, clock, 1.0)                 # the host cannot feed the watchdog while the port is gone
+    act.transport.sync()
+    assert act.firmware.state is State.FAULT and act.firmware.faults & Fault.WATCHDOG
+    assert act.firmware.output == 0
+    act.transport.reappear()
+    run_for(act, clock, 0.6)                  # the driver reopens the port by itself
+    tel = act.status()
+    assert tel.state is State.FAULT and tel.faults & Fault.WATCHDOG and act.stats["reopens"] == 1
+    with pytest.raises(ActuatorFault, match="FAULTED"):
+        act.start_move(10.0, 5.0)
+    act.clear_fault()
+    assert abs(act.move_to(10.0, 10.0) - 10.0) <= 0.1
+
+
+def test_a_firmware_reset_mid_move_is_detected_and_no_position_is_accepted_until_re_checked():
+    act, clock = connected()
+    act.start_move(40.0, 10.0)
+    run_for(act, clock, 0.5)
+    act.transport.reset_firmware()
+    with pytest.raises(DeviceUnavailable, match="firmware reset"):
+        act.wait_until_settled(timeout_s=10.0)
+    assert act.stats["resets"] == 1
+    assert act.poll() == []                  # nothing from the rebooted device was accepted behind our back
+    assert any(getattr(e, "event", None) is Event.BOOT for e in act.events())
+    tel = act.status()                       # re-handshake, fresh state
+    assert tel.state is State.IDLE and tel.t_device_s < 1.0 and act.link_problem is None
+
+
+def test_the_telemetry_clock_going_backwards_counts_as_a_reset_even_if_boot_was_lost():
+    act, clock = connected()
+    run_for(act, clock, 0.5)
+    act.transport.drop_next(1)               # the EVENT BOOT frame
+    act.transport.reset_firmware()
+    run_for(act, clock, 0.1)
+    assert act.stats["resets"] == 1 and "clock went back" in act.link_problem
+
+
+def test_a_silent_host_makes_the_firmware_stop_the_motor_within_its_watchdog_time():
+    act, clock = connected()
+    act.set_watchdog(200)
+    act.start_move(40.0, 10.0)
+    run_for(act, clock, 0.3)
+    clock.sleep(1.0)                         # the host stops talking (no polls, no heartbeats)
+    events = [e for e in act.events() if getattr(e, "event", None) is Event.WATCHDOG]
+    last_host_s = act.firmware._last_host_s   # the last host frame the firmware received
+    assert act.firmware.state is State.FAULT and act.firmware.output == 0
+    assert len(events) == 1
+    assert events[0].t_device_s - (last_host_s - act.firmware.t_boot_s) <= 0.2 + 0.002
+
+
+def test_heartbeats_keep_the_watchdog_fed_while_holding():
+    act, clock = connected()
+    act.move_to(10.0, 10.0)
+    run_for(act, clock, 3.0, step_s=0.05)
+    assert act.status().state is State.HOLDING and not act.status().faults
+
+
+def test_a_stall_against_an_obstacle_is_a_fault_with_the_motor_off():
+    act, clock = connected("sim://?start_mm=5&stall_at_mm=15")
+    with pytest.raises(ActuatorFault, match="STALL"):
+        act.move_to(30.0, 10.0)
+    assert act.plant.rod_um <= 15_000 and act.firmware.output == 0
+    assert any(getattr(e, "event", None) is Event.STALL for e in act.events())
+
+
+def test_estop_latches_until_clear_fault():
+    act, clock = connected()
+    act.start_move(30.0, 10.0)
+    run_for(act, clock, 0.2)
+    act.estop()
+    run_for(act, clock, 0.1)
+    assert act.status().state is State.ESTOP and act.status().output == 0
+    with pytest.raises(ActuatorFault, match="FAULTED"):
+        act.start_move(10.0, 5.0)
+    act.clear_fault()
+    run_for(act, clock, 0.05)
+    assert act.status().state is State.IDLE
+    assert abs(act.move_to(10.0, 10.0) - 10.0) <= 0.1
+
+
+def test_home_goes_to_the_soft_minimum():
+    act, _ = connected("sim://?start_mm=8")
+    assert abs(act.home() - 1.0) <= 0.1
+
+
+def test_a_protocol_version_mismatch_names_both_versions(monkeypatch):
+    monkeypatch.setattr(fm, "PROTOCOL_VERSION", 7)
+    act = open_actuator("sim://", clock=VirtualClock())
+    with pytest.raises(ProtocolError, match="protocol version 7, this host speaks 1"):
+        act.connect()
+
+
+def test_close_stops_the_motor_and_is_idempotent():
+    act, clock = connected()
+    act.start_move(40.0, 10.0)
+    run_for(act, clock, 0.3)
+    act.close()
+    act.close()
+    assert act.closed_telemetry.state is State.IDLE and act.firmware.output == 0
+    assert not act.firmware.faults
+    with pytest.raises(DeviceUnavailable, match="closed"):
+        act.start_move(10.0, 5.0)
+
+
+def test_the_context_manager_stops_the_motor_on_an_exception():
+    clock = VirtualClock()
+    with pytest.raises(RuntimeError):
+        with open_actuator("sim://?start_mm=5", clock=clock) as act:
+            act.connect()
+            act.start_move(40.0, 10.0)
+            run_for(act, clock, 0.2)
+            raise RuntimeError("operator error")
+    assert act.firmware.state is State.IDLE and act.firmware.output == 0
+
+
+def test_commands_before_connect_say_to_connect_first():
+    act = open_actuator("sim://", clock=VirtualClock())
+    with pytest.raises(ProtocolError, match="connect"):
+        act.start_move(10.0, 5.0)
+
+
+def test_a_virtual_clock_is_refused_for_a_real_port():
+    from rig.errors import ConfigError
+    with pytest.raises(ConfigError, match="VirtualClock"):
+        open_actuator("serial:///dev/ttyUSB0", clock=VirtualClock())
+
+
+def test_a_missing_port_lists_the_ports_that_exist():
+    with pytest.raises(DeviceUnavailable, match="ports on this machine"):
+        open_actuator("/dev/does-not-exist-rig")
+
+
+@pytest.mark.timeout(30)
+def test_the_same_driver_runs_the_sim_in_real_time_with_its_reader_thread():
+    with open_actuator("sim://?start_mm=5") as act:
+        act.connect()
+        assert abs(act.move_to(7.0, 15.0) - 7.0) <= 0.1
+        assert act._thread is not None and act._thread.is_alive()
+        assert act.ping() < 0.1
+    assert act.closed_telemetry.state is State.IDLE and not act._thread.is_alive()
