@@ -101,6 +101,7 @@ def move_cmd(port: PortOpt,
              json_out: JsonOpt = False):
     """Move to a position and return when it is reached (within 0.1 mm)."""
     with _actuator(port, json_out) as act:
+        act.check_move(to, act.limits[2] if speed is None else speed)   # refuse before anything is sent
         log(f"moving to {to:g} mm" + (f" at {speed:g} mm/s" if speed else ""))
         reached = act.move_to(to, speed, timeout_s=timeout)
     if json_out:
