@@ -32,6 +32,7 @@ DEFAULT_MAX_SPEED_UM_S = 15_000
 HOMING_SPEED_UM_S = 5_000
 DEFAULT_GAINS = (0.6, 1.0, 0.004)  # kp (output per um), ki (per um s), kd (per um/s)
 CONTROL_DT_S = 0.001
+DEDUP_DEPTH = 8               # commands remembered for retry detection (firmware protocol.h)
 ACCEL_UM_S2 = 50_000         # setpoint acceleration of the trapezoidal profile
 FEEDFORWARD_PER_UM_S = 255 / 20_000   # output per um/s of setpoint speed (full drive ~ 20 mm/s)
 REACHED_UM = 50              # |position - target| that counts as reached once the ramp is done
@@ -111,8 +112,7 @@ class FirmwareModel:
         self.t_s = t_s
         self._next_tick_s = t_s
         self._tx_seq = 0
-        self._last_cmd: tuple[int, int] | None = None
-        self._last_status = Status.OK
+        self._recent: dict[tuple[int, int], Status] = {}   # (type, seq) -> status, oldest first
         self.state = State.IDLE
         self.faults = Fault(0)
         self.min_um, self.max_um, self.max_speed_um_s = DEFAULT_MIN_UM, DEFAULT_MAX_UM, DEFAULT_MAX_SPEED_UM_S
@@ -158,12 +158,13 @@ class FirmwareModel:
         self._send(Message.ACK, pack(Message.ACK, seq, type_, status))
 
     def _dispatch(self, type_: int, seq: int, payload: bytes) -> None:
-        if (type_, seq) == self._last_cmd:       # a retry: acknowledge again, do not run twice
-            self._ack(seq, type_, self._last_status)
-            if type_ == Command.HELLO:
-                self._send_hello()
-            elif type_ == Command.STATUS:
-                self._send_telemetry()
+        # A retry (a (type, seq) among the last DEDUP_DEPTH commands) is acknowledged again with its first status
+        # and not run twice. HELLO opens a new host session (whose seq may restart): always answered afresh.
+        seen = None if type_ == Command.HELLO else self._recent.get((type_, seq))
+        if seen is not None:
+            self._ack(seq, type_, seen)
+            if seen == Status.OK:
+                self._follow_up(type_)
             return
         size = payload_size(type_)
         if size is None or type_ >= 0x80:
@@ -172,11 +173,19 @@ class FirmwareModel:
             status = Status.BAD_LENGTH
         else:
             status = self._execute(Command(type_), payload)
-        self._last_cmd, self._last_status = (type_, seq), status
+        if type_ == Command.HELLO:
+            self._recent.clear()
+        self._recent[(type_, seq)] = status
+        while len(self._recent) > DEDUP_DEPTH:
+            del self._recent[next(iter(self._recent))]
         self._ack(seq, type_, status)
-        if status == Status.OK and type_ == Command.HELLO:
+        if status == Status.OK:
+            self._follow_up(type_)
+
+    def _follow_up(self, type_: int) -> None:
+        if type_ == Command.HELLO:
             self._send_hello()
-        elif status == Status.OK and type_ == Command.STATUS:
+        elif type_ == Command.STATUS:
             self._send_telemetry()
 
     def _send_hello(self) -> None:
