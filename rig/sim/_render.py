@@ -135,6 +135,21 @@ def _circle(c, r, n=24) -> np.ndarray:
     return np.asarray(c, float) + r * np.column_stack([np.cos(t), np.sin(t)])
 
 
+def _edge_coverage(s_px: np.ndarray, nx: np.ndarray, ny: np.ndarray) -> np.ndarray:
+    """Exact area of a unit pixel inside a straight edge at signed distance ``s_px`` with normal (nx, ny).
+
+    The box filter across an edge at an angle is a box of width |nx| convolved with one of width |ny|: linear in
+    the middle, quadratic at both ends (so a diagonal edge is not treated like an axis-aligned one).
+    """
+    a = np.maximum(np.abs(nx), np.abs(ny))
+    b = np.minimum(np.abs(nx), np.abs(ny))
+    t = np.clip(s_px + 0.5 * (a + b), 0.0, a + b)   # distance from the pixel's outermost corner
+    ab2 = np.maximum(2 * a * b, 1e-9)
+    lin = (t - 0.5 * b) / a
+    cov = np.where(t < b, t * t / ab2, np.where(t < a, lin, 1.0 - (a + b - t) ** 2 / ab2))
+    return np.clip(np.where(b < 1e-4, np.clip(lin, 0, 1), cov), 0.0, 1.0)
+
+
 class Renderer:
     """Draws frames of the linkage (see the module docstring). Deterministic under ``seed`` for a call sequence."""
 
@@ -343,7 +358,7 @@ class Renderer:
         gy, gx = np.gradient(dist)
         scale = np.sqrt(gx * gx + gy * gy)           # mm per pixel along the radius
         np.maximum(scale, 1e-6, out=scale)
-        cover = np.clip(0.5 + (radius_mm - dist) / scale, 0.0, 1.0)[..., None]
+        cover = _edge_coverage((radius_mm - dist) / scale, gx / scale, gy / scale)[..., None]
         colour = np.asarray(bgr, np.float32) * self._illum[y0:y1, x0:x1, None]
         roi = img[y0:y1, x0:x1]
         roi[:] = np.clip(roi * (1.0 - cover) + colour * cover + 0.5, 0, 255).astype(np.uint8)
