@@ -12,10 +12,11 @@ static uint32_t m_millis(void) { return mock.now_ms; }
 
 static uint16_t m_read_position_x16(void)
 {
-    /* Like the sketch: n 10-bit conversions of the (noisy) wiper voltage, mean in 1/16 counts. */
+    /* Like the sketch: n 10-bit conversions of the (noisy) wiper voltage, mean in 1/16 counts. The AVR's
+     * ideal transfer function rounds (first transition at 0.5 LSB). */
     uint32_t sum = 0;
     for (int i = 0; i < mock.samples_per_ms; i++) {
-        double counts = floor(plant_pot_mv(&mock.plant) * 1024.0 / RIG_ADC_VREF_MV);
+        double counts = floor(plant_pot_mv(&mock.plant) * 1024.0 / RIG_ADC_VREF_MV + 0.5);
         sum += (uint32_t)(counts < 0 ? 0 : counts > 1023 ? 1023 : counts);
     }
     return (uint16_t)((sum * 16 + (uint32_t)mock.samples_per_ms / 2) / (uint32_t)mock.samples_per_ms);
