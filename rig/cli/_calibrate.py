@@ -1,0 +1,245 @@
+"""`rig calibrate`: camera intrinsics (folder or live camera), `rig calibrate plane`, `rig calibrate board`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from rig.cli import app
+from rig.cli._common import emit_json, log
+from rig.errors import CalibrationError
+
+calibrate_app = typer.Typer(
+    invoke_without_command=True,
+    help="Camera intrinsics from board images (--images DIR) or a live camera (--camera INDEX); "
+         "subcommands: plane (linkage-plane pose), board (printable board).")
+app.add_typer(calibrate_app, name="calibrate")
+
+MIN_VIEWS = 4
+PATTERN_HELP = "chessboard | charuco | circles | acircles"
+SIZE_HELP = "COLSxROWS: inner corners (chessboard), squares (charuco), circles per row x rows (grids)"
+SQUARE_HELP = "square side in mm (circle grids: the spacing as OpenCV defines it)"
+MARKER_HELP = "ChArUco marker side in mm; for circle grids the circle diameter (corrects centre bias)"
+
+
+def _board(pattern, size, square, marker, dictionary, legacy=False):
+    from rig.vision._board import make_board
+    if pattern is None or size is None or square is None:
+        raise CalibrationError("give the board: --pattern, --size COLSxROWS and --square MM")
+    return make_board(pattern, size, square, marker, dictionary, legacy)
+
+
+@calibrate_app.callback()
+def calibrate(
+    ctx: typer.Context,
+    images: Optional[Path] = typer.Option(None, "--images", help="folder of board images"),
+    camera: Optional[str] = typer.Option(None, "--camera", help="live: camera index (or a video file)"),
+    pattern: Optional[str] = typer.Option(None, "--pattern", help=PATTERN_HELP),
+    size: Optional[str] = typer.Option(None, "--size", help=SIZE_HELP),
+    square: Optional[float] = typer.Option(None, "--square", help=SQUARE_HELP),
+    marker: Optional[float] = typer.Option(None, "--marker", help=MARKER_HELP),
+    dictionary: Optional[str] = typer.Option(None, "--dictionary", help="ArUco dictionary (ChArUco), e.g. DICT_5X5_100"),
+    legacy: bool = typer.Option(False, "--legacy", help="ChArUco board from OpenCV < 4.6 or calib.io (even rows)"),
+    out: Optional[Path] = typer.Option(None, "--out", help="calibration file to write (JSON)"),
+    views: int = typer.Option(20, "--views", help="live: views to keep"),
+    max_frames: Optional[int] = typer.Option(None, "--max-frames", help="live: stop after this many frames"),
+    save_frames: Optional[Path] = typer.Option(None, "--save-frames", help="live: keep the chosen frames here"),
+    fix_k3: bool = typer.Option(False, "--fix-k3", help="keep k3 = 0 (few views, or a narrow lens)"),
+    json_out: bool = typer.Option(False, "--json", help="one JSON object on stdout"),
+) -> None:
+    """Camera intrinsics (camera matrix, distortion) from a board, with quality and uncertainty."""
+    if ctx.invoked_subcommand is not None:
+        return
+    if (images is None) == (camera is None):
+        raise CalibrationError("give either --images DIR or --camera INDEX (or a subcommand: plane, board)")
+    if out is None:
+        raise CalibrationError("give --out FILE for the calibration (e.g. calibration/camera.json)")
+    board = _board(pattern, size, square, marker, dictionary, legacy)
+    import cv2
+
+    from rig.vision._calibrate import calibrate_views, detect_images, list_images
+    flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
+    if images is not None:
+        paths = list_images(images)
+        found, rejected, image_size = _detect_with_progress(paths, board)
+        source = str(images)
+    else:
+        found, rejected, image_size = _live(camera, board, views, max_frames, save_frames)
+        source = f"camera {camera}"
+    for r in rejected:
+        log(f"rig: skipped {r['path']}: {r['reason']}")
+    if len(found) < MIN_VIEWS:
+        raise CalibrationError(f"{source}: {len(found)} usable view(s), need {MIN_VIEWS} ({len(rejected)} rejected); "
+                               f"check --pattern {board.pattern} --size {board.size_text} ({_size_hint(board)}), or "
+                               f"take more images with the whole board in view")
+    result = calibrate_views(board, found, image_size, flags=flags, rejected=rejected, source=source)
+    _add_uncertainty(result)
+    result.calibration.source = source
+    path = result.calibration.save(out)
+    summary = dict(result.summary(), out=str(path))
+    if json_out:
+        emit_json(summary)
+    else:
+        _print_intrinsics(summary)
+
+
+def _size_hint(board) -> str:
+    from rig.vision._calibrate import _size_hint as hint
+    return hint(board)
+
+
+def _add_uncertainty(result) -> None:
+    from rig.vision._calibrate_uncertainty import marker_uncertainty
+    u = marker_uncertainty(result.calibration, result.std)
+    result.calibration.quality["uncertainty"] = u
+    worst = max(u["angle_deg_std"].values())
+    if worst > 0.1:
+        msg = (f"intrinsics uncertainty alone gives up to {worst:.2f} deg (1 sigma) of joint angle at the markers; "
+               f"add views (tilted, image corners)")
+        result.warnings.append(msg)
+        result.calibration.quality["warnings"].append(msg)
+
+
+def _detect_with_progress(paths, board):
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from rig.vision._calibrate import detect_images
+    console = Console(stderr=True)
+    with Progress(TextColumn("detecting {task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TimeRemainingColumn(), console=console, transient=not console.is_terminal) as progress:
+        task = progress.add_task(board.pattern, total=len(paths))
+        return detect_images(paths, board, progress=lambda _p: progress.advance(task))
+
+
+def _live(camera, board, target, max_frames, save_frames):
+    from rich.console import Console
+
+    from rig.vision._calibrate_live import camera_frames, collect_views
+    console = Console(stderr=True)
+    last = [0]
+
+    def status(state, kept):
+        if kept or state.seen - last[0] >= 30:      # a line per kept view, else every 30 frames
+            last[0] = state.seen
+            console.print(("[green]+[/green] " if kept else "  ") + state.status(target), highlight=False)
+
+    log(f"rig: live calibration from camera {camera}: move the board over the whole image and tilt it both ways "
+        f"(Ctrl-C to stop and calibrate)")
+    views, state = collect_views(camera_frames(camera, max_frames), board, target, max_frames, status,
+                                 name=f"camera{camera}", save_dir=save_frames)
+    if state.seen == 0:
+        raise CalibrationError(f"--camera {camera}: no frames could be read")
+    return views, [], state.image_size
+
+
+def _print_intrinsics(s: dict) -> None:
+    K = s["camera_matrix"]
+    std = s["std"]
+    typer.echo(f"wrote {s['out']}: RMS {s['rms_px']:.3f} px from {s['views_used']} views "
+               f"({len(s['views_rejected'])} rejected), image {s['image_size'][0]}x{s['image_size'][1]}")
+    typer.echo(f"  fx {K[0][0]:.2f} ± {std.get('fx', 0):.2f}  fy {K[1][1]:.2f} ± {std.get('fy', 0):.2f}  "
+               f"cx {K[0][2]:.2f} ± {std.get('cx', 0):.2f}  cy {K[1][2]:.2f} ± {std.get('cy', 0):.2f} px")
+    typer.echo("  dist " + " ".join(f"{v:+.5f}" for v in s["dist_coeffs"]))
+    u = s.get("uncertainty")
+    if u:
+        typer.echo(f"  at the markers{' (assumed plane)' if u['assumed_plane'] else ''}: "
+                   f"{max(u['marker_px_rms'].values()):.2f} px, {max(u['plane_mm_rms'].values()):.3f} mm, "
+                   + ", ".join(f"{k} ±{v:.3f} deg" for k, v in u["angle_deg_std"].items()))
+    for w in s["warnings"]:
+        typer.echo(f"  warning: {w}")
+
+
+@calibrate_app.command("plane")
+def plane(
+    image: Path = typer.Option(..., "--image", help="one image of a board laid in the linkage plane"),
+    intrinsics: Path = typer.Option(..., "--intrinsics", help="calibration file with this camera's intrinsics"),
+    pattern: Optional[str] = typer.Option(None, "--pattern", help=PATTERN_HELP + " (default: the intrinsics' board)"),
+    size: Optional[str] = typer.Option(None, "--size", help=SIZE_HELP),
+    square: Optional[float] = typer.Option(None, "--square", help=SQUARE_HELP),
+    marker: Optional[float] = typer.Option(None, "--marker", help=MARKER_HELP),
+    dictionary: Optional[str] = typer.Option(None, "--dictionary", help="ArUco dictionary (ChArUco)"),
+    legacy: bool = typer.Option(False, "--legacy", help="legacy ChArUco layout"),
+    origin_x: float = typer.Option(0.0, "--origin-x", help="J1's x in board coordinates (mm)"),
+    origin_y: float = typer.Option(0.0, "--origin-y", help="J1's y in board coordinates (mm)"),
+    angle: float = typer.Option(0.0, "--angle", help="model x axis (straight finger) from board x towards board y, deg"),
+    flip_y: bool = typer.Option(False, "--flip-y", help="flexion points against the (rotated) board y axis"),
+    height: float = typer.Option(0.0, "--height", help="marker plane above the board surface, mm"),
+    out: Path = typer.Option(..., "--out", help="calibration file to write (intrinsics + plane)"),
+    preview: Optional[Path] = typer.Option(None, "--preview", help="write the image with the model axes drawn"),
+    json_out: bool = typer.Option(False, "--json", help="one JSON object on stdout"),
+) -> None:
+    """Linkage-plane pose (mm frame at J1, model axes) from one board image; needs the intrinsics."""
+    import cv2
+
+    from rig.vision._board import board_from_dict
+    from rig.vision._calibrate_plane import calibrate_plane, draw_plane_axes
+    from rig.vision._calibration_file import load_calibration
+    from rig.vision._calibrate_uncertainty import marker_uncertainty
+    cal = load_calibration(intrinsics)
+    if pattern is None and size is None and square is None and cal.board:
+        board = board_from_dict(cal.board)
+    else:
+        board = _board(pattern, size, square, marker, dictionary, legacy)
+    img = cv2.imread(str(image), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise CalibrationError(f"--image {image}: cannot read it (missing, corrupt or not an image)")
+    result, report = calibrate_plane(img, cal, board, (origin_x, origin_y), angle, flip_y, height, str(image))
+    std = (cal.quality or {}).get("std")
+    if std:
+        result.quality["uncertainty"] = report["uncertainty"] = marker_uncertainty(result, std)
+    result.source = str(out)
+    path = result.save(out)
+    if preview is not None:
+        cv2.imwrite(str(preview), draw_plane_axes(img, result))
+    report["out"] = str(path)
+    if json_out:
+        emit_json(report)
+        return
+    typer.echo(f"wrote {path}: plane RMS {report['rms_px']:.3f} px from {report['board_points']} board points, "
+               f"{report['distance_mm']:.0f} mm away, tilted {report['tilt_deg']:.1f} deg, "
+               f"{report['mm_per_px']:.3f} mm/px")
+    typer.echo(f"  J1 at pixel ({report['j1_px'][0]:.1f}, {report['j1_px'][1]:.1f}); +10 mm along the finger at "
+               f"({report['x_axis_10mm_px'][0]:.1f}, {report['x_axis_10mm_px'][1]:.1f}), +10 mm towards flexion at "
+               f"({report['y_axis_10mm_px'][0]:.1f}, {report['y_axis_10mm_px'][1]:.1f}): check these on the image")
+    for w in report["warnings"]:
+        typer.echo(f"  warning: {w}")
+
+
+@calibrate_app.command("board")
+def board_cmd(
+    pattern: str = typer.Option(..., "--pattern", help=PATTERN_HELP),
+    size: str = typer.Option(..., "--size", help=SIZE_HELP),
+    square: float = typer.Option(..., "--square", help=SQUARE_HELP),
+    marker: Optional[float] = typer.Option(None, "--marker", help=MARKER_HELP),
+    dictionary: Optional[str] = typer.Option(None, "--dictionary", help="ArUco dictionary (ChArUco)"),
+    dpi: float = typer.Option(300.0, "--dpi", help="print resolution"),
+    margin: Optional[float] = typer.Option(None, "--margin", help="white margin around the pattern, mm"),
+    out: Path = typer.Option(..., "--out", help="board.png or board.pdf"),
+    json_out: bool = typer.Option(False, "--json", help="one JSON object on stdout"),
+) -> None:
+    """Write a printable board at a stated scale and say what to check with a ruler."""
+    from rig.vision._board_print import write_board
+    board = _board(pattern, size, square, marker, dictionary)
+    printed = write_board(board, out, dpi, margin)
+    n = board.cols + 1 if board.pattern == "chessboard" else board.cols
+    span = n * printed.square_mm if board.pattern in ("chessboard", "charuco") else None
+    check = (f"{n} squares across = {span:.1f} mm" if span is not None else
+             f"first to last circle centre in a row = "
+             f"{(board.cols - 1) * printed.square_mm * (2 if board.pattern == 'acircles' else 1):.1f} mm")
+    info = {"out": str(printed.path), "width_mm": printed.width_mm, "height_mm": printed.height_mm,
+            "square_mm": printed.square_mm, "dpi": dpi, "board": board.to_dict(), "check": check}
+    if abs(printed.square_mm - board.square_mm) > 1e-6:
+        info["note"] = (f"squares are whole pixels at {dpi:g} dpi: {printed.square_mm:.3f} mm, not "
+                        f"{board.square_mm:g}; use the measured size for --square")
+    if json_out:
+        emit_json(info)
+        return
+    typer.echo(f"wrote {printed.path}: {board.size_text} {board.pattern}, page {printed.width_mm:.1f} x "
+               f"{printed.height_mm:.1f} mm at {dpi:g} dpi")
+    typer.echo(f"  print at 100 % (no 'fit to page'), glue it flat, then check with a ruler: {check}; "
+               f"calibrate with the measured --square")
+    if "note" in info:
+        typer.echo(f"  note: {info['note']}")

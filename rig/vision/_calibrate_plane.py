@@ -1,0 +1,105 @@
+"""Linkage-plane pose from one image of a board laid in the linkage plane.
+
+solvePnP gives the board pose (board mm → camera). The user says where J1 sits in board coordinates
+(``origin_mm``) and at which angle the model's x axis (along the straight finger) lies from the board's x axis,
+measured towards the board's y axis (``angle_deg``). With ``flip_y`` the model's y (towards flexion) points
+against the rotated board y (the camera sees the finger from the other side). Then
+
+    board = origin + Rz(angle) · diag(1, ±1) · model     ⇒    R_plane = R_board · Rz(angle) · diag(1, ±1, ±1)
+    t_plane = R_board · (origin, -height) + t_board
+
+so that X_cam = R_plane · (x_mm, y_mm, 0) + t_plane in the model frame. ``height_mm`` lifts the frame from the
+board surface towards the camera (markers standing proud of the board).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import cv2
+import numpy as np
+
+from rig.errors import CalibrationError
+from rig.vision._board import Board, BoardDetector
+from rig.vision._calibration_file import Calibration, PlanePose
+
+WARN_PLANE_RMS_PX = 0.5
+
+
+def board_pose(calibration: Calibration, image_points, object_points) -> tuple[np.ndarray, np.ndarray, float]:
+    """solvePnP for a planar target (IPPE, then Levenberg-Marquardt); returns rvec, tvec, RMS px."""
+    obj = np.asarray(object_points, np.float64).reshape(-1, 3)
+    img = np.asarray(image_points, np.float64).reshape(-1, 2)
+    K, dist = calibration.camera_matrix, calibration.dist_coeffs
+    ok, rvec, tvec = cv2.solvePnP(obj, img, K, dist, flags=cv2.SOLVEPNP_IPPE)
+    if not ok:
+        raise CalibrationError("could not compute the board pose (solvePnP failed); retake the image with the "
+                               "whole board sharp and in view")
+    rvec, tvec = cv2.solvePnPRefineLM(obj, img, K, dist, rvec, tvec)
+    proj, _ = cv2.projectPoints(obj, rvec, tvec, K, dist)
+    rms = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img) ** 2, axis=1))))
+    return rvec.reshape(3), tvec.reshape(3), rms
+
+
+def plane_from_board(rvec_board, tvec_board, origin_mm=(0.0, 0.0), angle_deg: float = 0.0, flip_y: bool = False,
+                     height_mm: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Model-frame plane pose (rvec, tvec) from the board pose and where J1 / the finger axis lie on the board."""
+    Rb = cv2.Rodrigues(np.asarray(rvec_board, float).reshape(3, 1))[0]
+    a = np.radians(angle_deg)
+    Rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1.0]])
+    F = np.diag([1.0, -1.0, -1.0]) if flip_y else np.eye(3)   # a half turn about x: proper, keeps det R = +1
+    R = Rb @ Rz @ F
+    t = Rb @ np.array([origin_mm[0], origin_mm[1], -height_mm]) + np.asarray(tvec_board, float).reshape(3)
+    return cv2.Rodrigues(R)[0].reshape(3), t
+
+
+def calibrate_plane(image: np.ndarray, calibration: Calibration, board: Board, origin_mm=(0.0, 0.0),
+                    angle_deg: float = 0.0, flip_y: bool = False, height_mm: float = 0.0,
+                    source: str = "image") -> tuple[Calibration, dict]:
+    """A copy of ``calibration`` with its ``plane`` set from one board image; also a report dict."""
+    h, w = image.shape[:2]
+    if (w, h) != tuple(calibration.image_size):
+        raise CalibrationError(f"{source}: image is {w}x{h} but the intrinsics are for "
+                               f"{calibration.image_size[0]}x{calibration.image_size[1]}; use the same camera mode")
+    if not board.orientation_unique():
+        raise CalibrationError(f"a {board.size_text} {board.pattern} looks the same turned round, so its origin is "
+                               f"ambiguous; for the plane use a ChArUco board, a chessboard whose counts differ in "
+                               f"parity (e.g. 9x6) or an asymmetric grid with an odd row count")
+    det = BoardDetector(board).detect(image)
+    if det is None:
+        raise CalibrationError(f"{source}: no {board.size_text} {board.pattern} found; check --pattern and --size, "
+                               f"and that the whole board is in view")
+    if len(det.ids) < 6:
+        raise CalibrationError(f"{source}: only {len(det.ids)} board points found; uncover more of the board")
+    rvec_b, tvec_b, rms = board_pose(calibration, det.image_points, det.object_points)
+    rvec, tvec = plane_from_board(rvec_b, tvec_b, origin_mm, angle_deg, flip_y, height_mm)
+    quality = dict(calibration.quality)
+    quality["plane"] = {"image": source, "board_points": int(len(det.ids)), "rms_px": rms,
+                        "origin_mm": list(map(float, origin_mm)), "angle_deg": float(angle_deg),
+                        "flip_y": bool(flip_y), "height_mm": float(height_mm),
+                        "board_rvec": rvec_b.tolist(), "board_tvec": tvec_b.tolist()}
+    out = replace(calibration, plane=PlanePose(rvec, tvec, rms), quality=quality)
+    origin_px, x_px, y_px = out.plane_to_pixel([[0, 0], [10, 0], [0, 10]])
+    normal = cv2.Rodrigues(rvec)[0][:, 2]
+    report = {"rms_px": rms, "board_points": int(len(det.ids)), "plane_rvec": rvec.tolist(),
+              "plane_tvec_mm": tvec.tolist(), "distance_mm": float(np.linalg.norm(tvec)),
+              "tilt_deg": float(np.degrees(np.arccos(min(1.0, abs(normal[2]))))),
+              "mm_per_px": out.mm_per_px(), "j1_px": origin_px.tolist(), "x_axis_10mm_px": x_px.tolist(),
+              "y_axis_10mm_px": y_px.tolist(), "warnings": []}
+    if rms > WARN_PLANE_RMS_PX:
+        report["warnings"].append(f"plane RMS {rms:.2f} px > {WARN_PLANE_RMS_PX} px: is the board flat and sharp, "
+                                  f"and are the intrinsics from this camera at this focus?")
+    quality["plane"]["warnings"] = report["warnings"]
+    return out, report
+
+
+def draw_plane_axes(image: np.ndarray, calibration: Calibration, length_mm: float = 30.0) -> np.ndarray:
+    """A BGR copy of ``image`` with the model frame drawn: J1 (origin), x (red, finger), y (green, flexion)."""
+    vis = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image.copy()
+    o, x, y = calibration.plane_to_pixel([[0, 0], [length_mm, 0], [0, length_mm]])
+    p = lambda q: (int(round(q[0])), int(round(q[1])))  # noqa: E731
+    cv2.arrowedLine(vis, p(o), p(x), (0, 0, 255), 2, cv2.LINE_AA, tipLength=0.15)
+    cv2.arrowedLine(vis, p(o), p(y), (0, 200, 0), 2, cv2.LINE_AA, tipLength=0.15)
+    cv2.circle(vis, p(o), 5, (255, 0, 0), 2, cv2.LINE_AA)
+    cv2.putText(vis, "J1", (p(o)[0] + 6, p(o)[1] - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 0, 0), 1, cv2.LINE_AA)
+    return vis

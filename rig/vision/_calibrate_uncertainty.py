@@ -1,0 +1,90 @@
+"""What the calibration's uncertainty means at the markers: pixels, plane millimetres and joint-angle degrees.
+
+Monte Carlo over intrinsic parameter draws (independent normals with OpenCV's standard deviations; OpenCV gives
+no covariances, so correlated errors such as fx with the distance are not modelled). For each draw:
+
+- ``marker_px``: how far the image of each marker moves (plane pose fixed): the intrinsics' uncertainty where the
+  markers are seen;
+- ``plane_mm`` and ``angle_deg``: the plane pose is re-fitted with the drawn intrinsics to the same board view
+  (as `rig calibrate plane` would do), then the markers' nominal pixels are mapped to the plane and through
+  joint_angles_from_points: the error that is left in what the rig reports.
+
+Marker positions are the model's J1, J2, J3, TIP over the design's θ1 range. Without a plane pose a nominal one
+is assumed: fronto-parallel, the linkage centred and spanning half the image width.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import cv2
+import numpy as np
+
+from rig.model._design import Design, load_design
+from rig.model._kinematics import forward, joint_angles_from_points
+from rig.vision._calibrate_plane import board_pose
+from rig.vision._calibration_file import Calibration, PlanePose
+
+MARKERS = ("J1", "J2", "J3", "TIP")
+PARAM_ORDER = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+
+
+def _nominal_plane(cal: Calibration, pts_mm: np.ndarray) -> PlanePose:
+    lo, hi = pts_mm.min(axis=0), pts_mm.max(axis=0)
+    centre = (lo + hi) / 2
+    z = cal.camera_matrix[0, 0] * max(hi[0] - lo[0], 1.0) / (0.5 * cal.image_size[0])
+    return PlanePose(np.zeros(3), np.array([-centre[0], -centre[1], z]))
+
+
+def marker_uncertainty(cal: Calibration, std: dict, design: Design | None = None, draws: int = 300,
+                       seed: int = 0) -> dict:
+    """Monte-Carlo uncertainty at typical marker positions (see module doc)."""
+    design = design or load_design()
+    theta1 = np.radians(np.linspace(0.0, design.theta1_end, 5))
+    pose = forward(design, theta1)
+    pts = {m: np.asarray(pose.points[m], float) for m in MARKERS}
+    all_mm = np.concatenate([pts[m] for m in MARKERS])
+    assumed = cal.plane is None
+    nominal = replace(cal, plane=cal.plane if not assumed else _nominal_plane(cal, all_mm))
+    marker_px = nominal.plane_to_pixel(all_mm)
+    # The plane view the re-fit uses: a board-like grid spanning the markers (plus 20 mm around them).
+    lo, hi = all_mm.min(axis=0) - 20, all_mm.max(axis=0) + 20
+    gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], 8), np.linspace(lo[1], hi[1], 6))
+    grid_mm = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
+    grid_px = nominal.plane_to_pixel(grid_mm[:, :2])
+    obj = np.column_stack([all_mm, np.zeros(len(all_mm))])
+    nominal_deg = np.degrees(np.column_stack(joint_angles_from_points(pts)))
+
+    sigma = np.array([float(std.get(k, 0.0) or 0.0) for k in PARAM_ORDER])
+    K0, d0 = np.asarray(cal.camera_matrix, float), np.asarray(cal.dist_coeffs, float).reshape(-1)
+    rng = np.random.default_rng(seed)
+    n = len(MARKERS)
+    dpx, dmm, ddeg = [], [], []
+    for _ in range(draws):
+        z = rng.standard_normal(len(PARAM_ORDER)) * sigma
+        K = K0.copy()
+        K[0, 0] += z[0]
+        K[1, 1] += z[1]
+        K[0, 2] += z[2]
+        K[1, 2] += z[3]
+        d = d0.copy()
+        m = min(5, len(d))
+        d[:m] += z[4:4 + m]
+        drawn = Calibration(K, d, cal.image_size)
+        px, _ = cv2.projectPoints(obj, nominal.plane.rvec, nominal.plane.tvec, K, d)
+        dpx.append(np.linalg.norm(px.reshape(-1, 2) - marker_px, axis=1))
+        rvec, tvec, _ = board_pose(drawn, grid_px, grid_mm)
+        refit = replace(drawn, plane=PlanePose(rvec, tvec))
+        mm = refit.pixel_to_plane(marker_px)
+        dmm.append(np.linalg.norm(mm - all_mm, axis=1))
+        split = {name: mm[i * len(theta1):(i + 1) * len(theta1)] for i, name in enumerate(MARKERS)}
+        ddeg.append(np.degrees(np.column_stack(joint_angles_from_points(split))) - nominal_deg)
+    dpx, dmm, ddeg = np.array(dpx), np.array(dmm), np.array(ddeg)
+    rms = lambda a, axis=0: np.sqrt(np.mean(a ** 2, axis=axis))  # noqa: E731
+    per_marker = lambda a: {name: float(rms(a[:, i * len(theta1):(i + 1) * len(theta1)].ravel()))  # noqa: E731
+                            for i, name in enumerate(MARKERS)}
+    return {"draws": draws, "assumed_plane": assumed, "marker_px_rms": per_marker(dpx),
+            "plane_mm_rms": per_marker(dmm),
+            "angle_deg_std": {f"theta{j + 1}": float(np.std(ddeg[:, :, j])) for j in range(3)},
+            "angle_deg_p95": {f"theta{j + 1}": float(np.percentile(np.abs(ddeg[:, :, j]), 95)) for j in range(3)},
+            "markers": list(MARKERS)[:n], "theta1_deg": np.degrees(theta1).round(3).tolist()}
