@@ -15,7 +15,7 @@ import pandas as pd
 
 from rig.data._schema import (MANIFEST, READ_STATUSES, RECORDING, SCHEMA, SCHEMA_VERSION, TABLE_KEYS, TABLES,
                               TABLES_DIR)
-from rig.data._writer import table_frame
+from rig.data._writer import coerce_table, table_frame
 from rig.errors import DatasetError
 
 
@@ -67,10 +67,9 @@ class Dataset:
             if col not in df.columns:
                 self.problems.append(f"table {name}: column {col!r} missing; filled with NaN")
         extra = [c for c in df.columns if c not in columns]
-        df = table_frame(name, df.to_dict("records")) if any(c not in df.columns for c in columns) else df
         if extra:
             self.problems.append(f"table {name}: unknown column(s) {', '.join(extra)} ignored")
-        df = df[list(columns)]
+        df = coerce_table(name, df)
         key = TABLE_KEYS[name]
         if key is not None:
             before = len(df)

@@ -4,8 +4,11 @@ Entity paths follow the rig (``rig/camera/image``, ``rig/camera/markers``, ``rig
 ``model/linkage``, ``rig/angles/...``, ``rig/actuator/...``, ``rig/events``). Two timelines: ``frame`` (sequence) and
 ``time`` (s since run start, the run's one clock); telemetry also carries ``device_time``. The blueprint is code.
 Sinks: a file (the dataset's ``recording.rrd``), optionally a live viewer (``spawn``: started bound to 127.0.0.1,
-or ``connect_url``). Images are big (2.7 MB raw at 720p): by default every ``image_every``-th frame goes to Rerun,
-JPEG-compressed; the lossless frames are in the dataset.
+or ``connect_url``). Images are big (2.7 MB raw at 720p): every ``image_every``-th frame goes to Rerun as a JPEG
+(OpenCV encoder, ~3 ms); the lossless frames are in the dataset. Everything else (markers, linkages, angles,
+errors, telemetry) is buffered and sent as columns (``send_columns``) every ``series_flush`` frames: one call per
+entity instead of one per frame (each call costs ~0.5 ms on a busy 2-core machine) keeps logging inside the
+16.7 ms frame budget; a live viewer sees those with up to ``series_flush`` frames of delay.
 """
 
 from __future__ import annotations
@@ -67,6 +70,13 @@ class RunLog:
         if sinks:
             self.rec.set_sinks(*sinks, default_blueprint=blueprint())
         self._images = 0
+        self.series_flush = 30
+        self._frame_nr, self._t_s = 0, 0.0
+        self._series: dict[str, tuple[list, list, list]] = {}       # path -> frame numbers, times, values
+        self._telemetry: tuple[list, list, list, list, list] = ([], [], [], [], [])
+        # path -> {"frames", "times", "items" (per frame: list of (position|strip, label, color))}
+        self._shapes: dict[str, dict] = {}
+        self._unflushed = 0
 
     def _spawn_viewer(self) -> str:
         exe = shutil.which("rerun")
@@ -88,41 +98,91 @@ class RunLog:
 
     # -- per frame -------------------------------------------------------------------------------------------
     def set_frame(self, frame_nr: int, t_s: float) -> None:
-        self.rec.set_time("frame", sequence=int(frame_nr))
-        self.rec.set_time("time", duration=float(t_s))
+        self._frame_nr, self._t_s = int(frame_nr), float(t_s)
+        self.rec.set_time("frame", sequence=self._frame_nr)
+        self.rec.set_time("time", duration=self._t_s)
+        self._unflushed += 1
+        if self._unflushed >= self.series_flush:
+            self.flush_series()
 
     def log_image(self, image: np.ndarray) -> None:
         """The camera frame (BGR), every ``image_every``-th call."""
         self._images += 1
         if self.image_every == 0 or (self._images - 1) % self.image_every:
             return
-        img = rr.Image(image, color_model="BGR")
         if self.jpeg_quality:
-            img = img.compress(jpeg_quality=int(self.jpeg_quality))
-        self.rec.log("rig/camera/image", img)
+            import cv2
+            ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(self.jpeg_quality)])
+            if ok:
+                self.rec.log("rig/camera/image", rr.EncodedImage(contents=buf.tobytes(), media_type="image/jpeg"))
+                return
+        self.rec.log("rig/camera/image", rr.Image(image, color_model="BGR"))
+
+    def _add_shapes(self, path: str, kind: str, items: list) -> None:
+        buf = self._shapes.setdefault(path, {"kind": kind, "frames": [], "times": [], "items": []})
+        buf["frames"].append(self._frame_nr)
+        buf["times"].append(self._t_s)
+        buf["items"].append(items)
 
     def log_markers(self, markers_px: dict[str, tuple[float, float]]) -> None:
-        names = [n for n in MARKER_COLORS if n in markers_px]
-        self.rec.log("rig/camera/markers", rr.Points2D([markers_px[n] for n in names], labels=names, radii=4.0,
-                                                       colors=[MARKER_COLORS[n] for n in names]))
+        """Detected markers of the current frame (buffered), labelled and coloured by name."""
+        self._add_shapes("rig/camera/markers", "points",
+                         [(markers_px[n], n, MARKER_COLORS[n]) for n in MARKER_COLORS if n in markers_px])
 
     def log_linkage(self, path: str, strips_px: list[np.ndarray], color) -> None:
-        strips = [np.asarray(s, dtype=float) for s in strips_px if s is not None and len(s) >= 2
+        """Line strips (pixels) of the current frame (buffered); non-finite strips are left out."""
+        strips = [np.asarray(s, dtype=np.float32) for s in strips_px if s is not None and len(s) >= 2
                   and np.all(np.isfinite(s))]
-        self.rec.log(path, rr.LineStrips2D(strips, colors=[color], radii=1.5))
+        self._add_shapes(path, "strips", [(st, None, color) for st in strips])
 
     def log_scalar(self, path: str, value: float | None) -> None:
+        """A value of a time series at the current frame (buffered; see the module docstring)."""
         if value is not None and np.isfinite(value):
-            self.rec.log(path, rr.Scalars(float(value)))
+            frames, times, values = self._series.setdefault(path, ([], [], []))
+            frames.append(self._frame_nr)
+            times.append(self._t_s)
+            values.append(float(value))
+
+    def flush_series(self) -> None:
+        """Send the buffered series and telemetry as columns."""
+        self._unflushed = 0
+        for path, (frames, times, values) in self._series.items():
+            if values:
+                self.rec.send_columns(path, indexes=[rr.TimeColumn("frame", sequence=frames),
+                                                     rr.TimeColumn("time", duration=times)],
+                                      columns=rr.Scalars.columns(scalars=values))
+                frames.clear(), times.clear(), values.clear()
+        for path, buf in self._shapes.items():
+            if not buf["frames"]:
+                continue
+            lengths = [len(items) for items in buf["items"]]
+            flat = [it for items in buf["items"] for it in items]
+            colors = np.array([c for _, _, c in flat], np.uint8).reshape(-1, 3)
+            if buf["kind"] == "points":
+                cols = rr.Points2D.columns(positions=np.array([p for p, _, _ in flat], np.float32).reshape(-1, 2),
+                                           labels=[lab for _, lab, _ in flat], colors=colors,
+                                           radii=np.full(len(flat), 4.0, np.float32))
+            else:
+                cols = rr.LineStrips2D.columns(strips=[st for st, _, _ in flat], colors=colors,
+                                               radii=np.full(len(flat), 1.5, np.float32))
+            self.rec.send_columns(path, indexes=[rr.TimeColumn("frame", sequence=buf["frames"]),
+                                                 rr.TimeColumn("time", duration=buf["times"])],
+                                  columns=cols.partition(lengths))
+            buf["frames"], buf["times"], buf["items"] = [], [], []
+        t, dev, pos, tgt, out = self._telemetry
+        if t:
+            idx = [rr.TimeColumn("time", duration=t), rr.TimeColumn("device_time", duration=dev)]
+            for path, values in (("rig/actuator/position", pos), ("rig/actuator/target", tgt),
+                                 ("rig/actuator/output", out)):
+                self.rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=values))
+            for lst in self._telemetry:
+                lst.clear()
 
     # -- telemetry and events ----------------------------------------------------------------------------------
     def log_telemetry(self, t_s: float, device_t_s: float, position_mm: float, target_mm: float, output: float) -> None:
-        self.rec.set_time("time", duration=float(t_s))
-        self.rec.set_time("device_time", duration=float(device_t_s))
-        self.rec.log("rig/actuator/position", rr.Scalars(float(position_mm)))
-        self.rec.log("rig/actuator/target", rr.Scalars(float(target_mm)))
-        self.rec.log("rig/actuator/output", rr.Scalars(float(output)))
-        self.rec.reset_time()  # telemetry rows are not frames: keep them off the frame timeline
+        """One telemetry sample on the ``time`` and ``device_time`` timelines (not on ``frame``); buffered."""
+        for lst, v in zip(self._telemetry, (t_s, device_t_s, position_mm, target_mm, output)):
+            lst.append(float(v))
 
     def log_event(self, t_s: float, kind: str, detail: str, level: str = "INFO") -> None:
         self.rec.set_time("time", duration=float(t_s))
@@ -130,6 +190,7 @@ class RunLog:
 
     def close(self) -> None:
         try:
+            self.flush_series()
             self.rec.flush(timeout_sec=10.0)
         finally:
             self.rec.disconnect()

@@ -42,24 +42,48 @@ def utc_now_iso() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="milliseconds")
 
 
-def table_frame(name: str, rows: list[dict]) -> pd.DataFrame:
-    """Rows → DataFrame with exactly the schema's columns and dtypes (missing values become NaN / <NA>)."""
-    columns = TABLES[name]
-    df = pd.DataFrame.from_records(rows, columns=list(columns))
-    for col, (dtype, _) in columns.items():
+_PA_TYPES = {"float64": pa.float64(), "int64": pa.int64(), "string": pa.string()}
+SCHEMAS = {name: pa.schema([(c, _PA_TYPES[t]) for c, (t, _) in cols.items()]) for name, cols in TABLES.items()}
+
+
+def coerce_table(name: str, df: pd.DataFrame) -> pd.DataFrame:
+    """Exactly the schema's columns and dtypes (absent columns become NaN / <NA>; integers absent: -1)."""
+    out = pd.DataFrame(index=df.index)
+    for col, (dtype, _) in TABLES[name].items():
+        values = df[col] if col in df.columns else pd.Series([None] * len(df), index=df.index, dtype=object)
         if dtype == "string":
-            df[col] = df[col].astype("string")
+            out[col] = values.astype("string")
         elif dtype == "int64":
-            df[col] = pd.to_numeric(df[col], errors="coerce").fillna(-1).astype("int64")
+            out[col] = pd.to_numeric(values, errors="coerce").fillna(-1).astype("int64")
         else:
-            df[col] = pd.to_numeric(df[col], errors="coerce").astype("float64")
-    return df
+            out[col] = pd.to_numeric(values, errors="coerce").astype("float64")
+    return out
 
 
-def _parquet_bytes(df: pd.DataFrame) -> bytes:
+def table_frame(name: str, rows: list[dict]) -> pd.DataFrame:
+    """Rows → DataFrame with exactly the schema's columns and dtypes."""
+    return coerce_table(name, pd.DataFrame.from_records(rows) if rows else pd.DataFrame())
+
+
+def _parquet_bytes(table: pa.Table) -> bytes:
     buf = io.BytesIO()
-    pq.write_table(pa.Table.from_pandas(df, preserve_index=False), buf, compression="zstd")
+    pq.write_table(table, buf, compression="zstd")
     return buf.getvalue()
+
+
+def _rows_to_arrow(name: str, rows: list[dict]) -> pa.Table:
+    schema = SCHEMAS[name]
+    cols = {}
+    for field in schema:
+        values = [r.get(field.name) for r in rows]
+        if field.type == pa.float64():
+            values = [None if v is None else float(v) for v in values]
+        elif field.type == pa.int64():
+            values = [None if v is None else int(v) for v in values]
+        else:
+            values = [None if v is None else str(v) for v in values]
+        cols[field.name] = pa.array(values, type=field.type, from_pandas=True)
+    return pa.table(cols, schema=schema)
 
 
 def _write_failure(exc: BaseException, what: str) -> DatasetError:
@@ -91,6 +115,8 @@ class DatasetWriter:
             import cv2
             self._png_params += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
         self._pool = ThreadPoolExecutor(max_workers=max(1, image_workers), thread_name_prefix="rig-frames")
+        # table parts are encoded and written in order by one more thread, off the acquisition loop
+        self._table_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rig-tables")
         self._pending: deque[Future] = deque()
         self._max_pending = int(max_pending_images)
         self._buffers: dict[str, list[dict]] = {t: [] for t in TABLES}
@@ -149,6 +175,12 @@ class DatasetWriter:
             self._flush_table(name)
         self._last_flush = time.monotonic()
 
+    def sync(self) -> None:
+        """Wait until every queued frame and table part is on disk (then :meth:`raise_if_failed` is final)."""
+        from concurrent.futures import wait
+        wait(list(self._pending))
+        self._prune(block=False)
+
     @property
     def pending_images(self) -> int:
         return sum(1 for f in self._pending if not f.done())
@@ -164,11 +196,14 @@ class DatasetWriter:
         if self._closed:
             return self.manifest
         self._closed = True
-        self._pool.shutdown(wait=True)
-        self._prune(block=False)
         problems = []
         try:
             self.flush()
+            self._pool.shutdown(wait=True)
+            self._table_pool.shutdown(wait=True)
+            self._prune(block=False)
+            if self._failure is not None:
+                raise self._failure
             for name in TABLES:
                 self._merge(name)
         except DatasetError as exc:
@@ -223,25 +258,26 @@ class DatasetWriter:
         rows = self._buffers[name]
         if not rows:
             return
-        data = _parquet_bytes(table_frame(name, rows))
         part = self.path / TABLES_DIR / name / f"part-{self._parts[name]:06d}.parquet"
+        self._parts[name] += 1
+        self._buffers[name] = []
+        self._pending.append(self._table_pool.submit(self._write_part, name, part, rows))
+
+    def _write_part(self, name: str, part: Path, rows: list[dict]) -> None:
+        data = _parquet_bytes(_rows_to_arrow(name, rows))
         try:
             self._write_bytes(part, data)
         except OSError as exc:
-            failure = _write_failure(exc, f"table {name}")
-            self._failure = self._failure or failure
-            raise failure from None
-        self._parts[name] += 1
-        self._buffers[name] = []
+            raise _write_failure(exc, f"table {name}") from None
 
     def _merge(self, name: str) -> None:
         parts = sorted((self.path / TABLES_DIR / name).glob("part-*.parquet"))
-        frames = [pd.read_parquet(p) for p in parts]
-        df = pd.concat(frames, ignore_index=True) if frames else table_frame(name, [])
+        tables = [pq.read_table(p) for p in parts]
+        table = pa.concat_tables(tables) if tables else SCHEMAS[name].empty_table()
         key = TABLE_KEYS[name]
         if key is not None:
-            df = df.sort_values(key, kind="stable").drop_duplicates(key, keep="last")
-        self._write_bytes(self.path / TABLES_DIR / f"{name}.parquet", _parquet_bytes(df))
+            table = table.sort_by(key)
+        self._write_bytes(self.path / TABLES_DIR / f"{name}.parquet", _parquet_bytes(table))
         for p in parts:  # the merged file holds them now
             p.unlink()
         (self.path / TABLES_DIR / name).rmdir()

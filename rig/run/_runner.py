@@ -350,6 +350,9 @@ class Runner:
         note = ""
         try:
             self.actuator.stop()
+            tel = self.actuator.status()
+            self._event("device", f"actuator stopped: state {getattr(tel.state, 'name', tel.state)} "
+                                  f"at {tel.position_mm:.3f} mm")
         except Exception as exc:  # noqa: BLE001 - the link may be gone; close() tries again
             note = f"stop command failed ({exc}); the firmware watchdog stops the motor"
         try:

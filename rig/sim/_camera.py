@@ -1,18 +1,24 @@
 """The synthetic camera: a CameraSource that renders the simulated linkage plant at a fixed frame rate.
 
-Each ``read()`` waits on the rig clock for the next frame time (a VirtualClock just advances), asks for the true
-actuator stroke at that instant, steps the linkage plant (backlash, as-built geometry) and renders. When the reader
-is late by more than a frame period, the frames it missed are counted as dropped, as a real camera with a small
-buffer would lose them.
+Like a real camera it exposes frames on its own schedule, whatever the reader does:
+
+- on a real clock a capture thread wakes at each frame time, takes the true actuator stroke at that instant,
+  steps the linkage plant (backlash, as-built geometry), renders and queues the frame in a small buffer
+  (``buffer_frames``, like a driver's ring of buffers); when the reader falls that far behind, new frames are
+  dropped and counted;
+- on a VirtualClock (``rig run --sim --fast``) ``read()`` does the same synchronously: it advances the clock to the
+  next frame time, so nothing is ever dropped and runs are deterministic.
 """
 
 from __future__ import annotations
 
 import math
+import queue
+import threading
 
-import numpy as np
-
+from rig.errors import DeviceUnavailable
 from rig.hardware._camera import CameraFrame, CameraSource
+from rig.hardware._clock import VirtualClock
 
 
 class SimCamera(CameraSource):
@@ -20,41 +26,83 @@ class SimCamera(CameraSource):
 
     live = True
 
-    def __init__(self, renderer, plant, stroke_fn, clock, fps: float = 60.0) -> None:
+    def __init__(self, renderer, plant, stroke_fn, clock, fps: float = 60.0, buffer_frames: int = 4,
+                 threaded: bool | None = None) -> None:
         self.renderer, self.plant, self.stroke_fn, self.clock = renderer, plant, stroke_fn, clock
         self.fps = float(fps)
         self.period_s = 1.0 / self.fps
-        w, h = renderer.calibration.image_size if hasattr(renderer, "calibration") else (None, None)
+        w, h = renderer.calibration.image_size
         self.source = f"sim-camera://{w}x{h}@{self.fps:g}"
+        self.threaded = not isinstance(clock, VirtualClock) if threaded is None else threaded
         self._t0 = clock.now()
-        self._next = 0           # index of the next frame to deliver
+        self._next = 0           # index of the next frame to expose
+        self._dropped_pending = 0
         self.dropped_total = 0
         self.lost = False        # fault injection: the camera goes away
+        self._queue: queue.Queue = queue.Queue(maxsize=max(1, int(buffer_frames)))
+        self._stop = threading.Event()
+        self._error: BaseException | None = None
+        self._thread = None
+        if self.threaded:
+            self._thread = threading.Thread(target=self._capture_loop, name="rig-sim-camera", daemon=True)
+            self._thread.start()
 
     @property
     def image_size(self):
         return tuple(self.renderer.calibration.image_size)
 
-    def read(self) -> CameraFrame | None:
-        if self.lost:
-            from rig.errors import DeviceUnavailable
-            raise DeviceUnavailable(f"{self.source}: the camera stopped delivering frames")
-        t_due = self._t0 + self._next * self.period_s
-        now = self.clock.now()
-        dropped = 0
-        if now < t_due:
-            self.clock.sleep(t_due - now)
-        elif now >= t_due + self.period_s:   # late: the frames exposed meanwhile are gone
-            k = int(math.floor((now - self._t0) / self.period_s + 1e-9))
-            dropped = k - self._next
-            self._next = k
-            t_due = self._t0 + k * self.period_s
+    def _expose(self, index: int, t_s: float) -> CameraFrame:
         stroke_mm = float(self.stroke_fn())
         th1, th2, th3 = self.plant.step(stroke_mm)
         frame = self.renderer.render(th1, th2, th3)
         truth = {"stroke_mm": stroke_mm, "theta_deg": tuple(math.degrees(a) for a in (th1, th2, th3)),
                  "markers_px": frame.markers_px, "visible": frame.visible}
-        out = CameraFrame(image=frame.image, t_s=t_due, index=self._next, dropped=dropped, truth=truth)
-        self._next += 1
+        return CameraFrame(image=frame.image, t_s=t_s, index=index, truth=truth)
+
+    def _capture_loop(self) -> None:
+        try:
+            while not self._stop.is_set():
+                t_due = self._t0 + self._next * self.period_s
+                now = self.clock.now()
+                if now < t_due:
+                    self._stop.wait(t_due - now)
+                    continue
+                if now >= t_due + self.period_s:       # the renderer itself fell behind: those exposures are lost
+                    k = int(math.floor((now - self._t0) / self.period_s + 1e-9))
+                    self._dropped_pending += k - self._next
+                    self._next = k
+                    t_due = self._t0 + k * self.period_s
+                frame = self._expose(self._next, t_due)
+                self._next += 1
+                try:
+                    self._queue.put_nowait(frame)
+                except queue.Full:                     # the reader is too slow: the buffer overflows
+                    self._dropped_pending += 1
+        except BaseException as exc:  # noqa: BLE001 - handed to the reader
+            self._error = exc
+
+    def read(self) -> CameraFrame | None:
+        if self.lost:
+            raise DeviceUnavailable(f"{self.source}: the camera stopped delivering frames")
+        if not self.threaded:
+            t_due = self._t0 + self._next * self.period_s
+            now = self.clock.now()
+            if now < t_due:
+                self.clock.sleep(t_due - now)
+            frame = self._expose(self._next, t_due)
+            self._next += 1
+            return frame
+        try:
+            frame = self._queue.get(timeout=max(1.0, 20 * self.period_s))
+        except queue.Empty:
+            raise DeviceUnavailable(f"{self.source}: no frame for {max(1.0, 20 * self.period_s):g} s"
+                                    + (f" ({self._error})" if self._error else "")) from None
+        dropped, self._dropped_pending = self._dropped_pending, 0
+        frame.dropped = dropped
         self.dropped_total += dropped
-        return out
+        return frame
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
