@@ -9,6 +9,7 @@ Also a minimal hand-made frame codec (binascii.crc_hqx + cobs) so these tests do
 from __future__ import annotations
 
 import binascii
+import contextlib
 import os
 import select
 import shutil
@@ -105,17 +106,22 @@ def stop_harness(proc: subprocess.Popen) -> None:
             proc.wait()
 
 
-@pytest.fixture
-def harness(request):
-    """A running harness: (proc, pty_path). Options via @pytest.mark.harness_options("--load", "0.2")."""
+@contextlib.contextmanager
+def running_harness(*options: str):
+    """`with running_harness("--load", "0.2") as (proc, pty): ...` stops the harness however it ends."""
     skip_or_fail_without_toolchain()
-    marker = request.node.get_closest_marker("harness_options")
-    options = marker.args if marker else ()
     proc, pty = start_harness(*options)
     try:
         yield proc, pty
     finally:
         stop_harness(proc)
+
+
+@pytest.fixture
+def harness():
+    """A running harness with the default plant (rod at 5 mm): (proc, pty_path)."""
+    with running_harness("--start-mm", "5") as running:
+        yield running
 
 
 # --- a minimal frame codec, written from docs/protocol.md -------------------------------------------------

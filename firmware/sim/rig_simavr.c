@@ -46,6 +46,8 @@
 #define BIT_COM0B1 5
 #define PIN_IN1    5   /* D5 = PD5 = OC0B: extend */
 #define PIN_IN2    6   /* D6 = PD6 = OC0A: retract */
+#define REG_UCSR0B 0xC1
+#define BIT_RXEN0  4
 
 static volatile sig_atomic_t stop_requested, reset_requested;
 static avr_t *avr;
@@ -144,7 +146,9 @@ static void pump_io(void)
         if (n > 0)
             in_len = (size_t)n;
     }
-    while (!uart_xoff && in_pos < in_len) {
+    /* Hold host bytes until the firmware has enabled its receiver (simavr drops them before that, e.g.
+     * during the first microseconds after a reset). */
+    while (!uart_xoff && in_pos < in_len && (avr->data[REG_UCSR0B] & (1 << BIT_RXEN0))) {
         bytes_to_avr++;
         avr_raise_irq(uart_in_irq, in_buf[in_pos++]);
     }
