@@ -75,6 +75,7 @@ class SerialActuator(Actuator):
         self._reset_seen = False              # firmware reset seen: no position accepted until re-checked
         self._epoch = 0                       # bumped by every link loss or reset; waits abort when it moves
         self._problem: str | None = None
+        self._checking = False                # inside the re-handshake: an unverified device is expected
         self._move_target_mm: float | None = None
         self._move_count = 0
         self._thread: threading.Thread | None = None
@@ -300,14 +301,19 @@ class SerialActuator(Actuator):
             self._handshake()
 
     def _handshake(self) -> DeviceInfo:
-        try:
-            self._port.reset_input_buffer()
-        except (serial.SerialException, OSError, AttributeError):
-            pass
+        if not self._threaded:   # with a reader thread a flush races its read (the decoder resyncs anyway)
+            try:
+                self._port.reset_input_buffer()
+            except (serial.SerialException, OSError, AttributeError):
+                pass
         with self._lock:
             self._hello = None
             self._rx_seq = None   # the flush may have eaten frames: no gap to count
-        self._command(Command.HELLO)
+        self._checking = True
+        try:
+            self._command(Command.HELLO)
+        finally:
+            self._checking = False
         if not self._wait(lambda: self._hello is not None, self.ack_timeout_s * 2):
             raise ProtocolError(f"device on {self.source} acknowledged HELLO but sent no HELLO reply; is it "
                                 "running rig_actuator firmware?")
@@ -363,7 +369,7 @@ class SerialActuator(Actuator):
         with self._write_lock:
             try:
                 self._port.write(frame)
-            except (serial.SerialException, OSError) as exc:
+            except (serial.SerialException, OSError, TypeError, AttributeError) as exc:   # closed fd: TypeError
                 self._port_lost(exc)
                 raise DeviceUnavailable(f"actuator {self.source}: {self._problem}") from None
             self._last_tx_s = self.clock.now()
@@ -375,6 +381,7 @@ class SerialActuator(Actuator):
         if self._threaded:
             with self._cond:
                 while True:
+                    self._check_link()     # also here: a stuck reader must not hide a dead link
                     self._raise_if_broken(epoch)
                     if predicate():
                         return True
@@ -395,13 +402,18 @@ class SerialActuator(Actuator):
     def _raise_if_broken(self, epoch: int | None) -> None:
         if self._closed and not self._connected:
             raise DeviceUnavailable(f"actuator {self.source} is closed")
-        if epoch is not None and epoch != self._epoch:
+        if epoch is not None and (epoch != self._epoch or not (self._port_ok and self._link_up)
+                                  or (self._reset_seen and not self._checking)):
             raise DeviceUnavailable(f"actuator {self.source}: {self._problem}")
 
     # --- I/O -----------------------------------------------------------------------------------------------
     def _reader(self) -> None:
         while not self._stop_thread.is_set():
-            got = self._io()
+            try:
+                got = self._io()
+            except Exception as exc:  # noqa: BLE001 - whatever the port does, the thread must live on and say so
+                self._port_lost(exc)
+                got = False
             if not got and (self._timed or not self._port_ok):
                 time.sleep(0.001)
 

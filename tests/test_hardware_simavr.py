@@ -1,0 +1,154 @@
+"""The host driver against the real firmware ELF running in simavr (firmware/sim/build/rig_simavr), over its pty.
+
+Skipped when the firmware or harness is not built and CI is unset; a failure when CI is set.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import serial
+
+from rig.errors import ActuatorFault, DeviceUnavailable
+from rig.hardware import Command, Event, Fault, State, encode_frame, open_actuator
+from rig.hardware._open import FIRMWARE_ELF, HARNESS, start_harness, stop_process
+from rig.hardware._serial_actuator import SerialActuator
+from rig.hardware._actuator import OutOfRangeError
+
+pytestmark = [pytest.mark.simavr, pytest.mark.timeout(90)]
+
+
+@pytest.fixture(scope="module")
+def built():
+    try:
+        from tests.fixtures_firmware import build_firmware   # the firmware helper's builder, once it exists
+    except ImportError:
+        build_firmware = None
+    if build_firmware is not None:
+        build_firmware()
+    elif not (FIRMWARE_ELF.exists() and HARNESS.exists()):
+        try:
+            from rig.cli._hardware import ensure_firmware_built
+            ensure_firmware_built()
+        except Exception as exc:   # noqa: BLE001 - reported as skip or failure below
+            if os.environ.get("CI"):
+                pytest.fail(f"firmware/simavr harness not available in CI: {exc}")
+            pytest.skip(f"firmware/simavr harness not available: {exc}")
+    return True
+
+
+@pytest.fixture
+def harness(built):
+    proc, pty = start_harness(["--start-mm", "5"])
+    yield proc, pty
+    stop_process(proc)
+
+
+def connected(pty):
+    port = serial.Serial(pty, 115200, timeout=0.005)
+    act = SerialActuator(port, source=f"serial://{pty}")
+    act.connect()
+    return act
+
+
+def test_the_handshake_reports_the_real_firmware(harness):
+    _, pty = harness
+    with connected(pty) as act:
+        assert act.info.firmware == "rig_actuator" and act.info.protocol == 1 and act.info.build > 0
+        assert act.status().state is State.IDLE
+
+
+def test_a_move_settles_within_a_tenth_and_never_passes_the_soft_limit(harness):
+    _, pty = harness
+    with connected(pty) as act:
+        act.set_limits(2.0, 15.0, 15.0)
+        act.poll()
+        reached = act.move_to(15.0, 10.0)
+        time.sleep(0.5)
+        tel = act.poll()
+        assert abs(reached - 15.0) <= 0.1 and all(abs(t.position_mm - 15.0) <= 0.1 for t in tel[-10:])
+        assert max(t.position_mm for t in tel) <= 15.0 + 0.1
+        assert act.stats["crc_errors"] == 0 and act.stats["seq_gaps"] == 0
+
+
+def test_out_of_range_and_malformed_commands_are_refused_by_the_firmware(harness):
+    _, pty = harness
+    with connected(pty) as act:
+        with pytest.raises(OutOfRangeError, match="OUT_OF_RANGE"):
+            act._command(Command.MOVE, 60_000, 5_000)
+        with pytest.raises(OutOfRangeError, match="INVALID_ARG|OUT_OF_RANGE"):
+            act._command(Command.SET_LIMITS, 20_000, 10_000, 5_000)
+        act._port.write(b"\x13\x37garbage\xff\x00")                 # garbage: ignored, no ACK
+        act._port.write(encode_frame(Command.MOVE, 200, b"\x01"))  # wrong length: ACK BAD_LENGTH
+        time.sleep(0.2)
+        assert act.stats["unexpected_acks"] >= 1                   # the BAD_LENGTH ACK nobody waited for
+        assert act.status().state is State.IDLE
+        assert abs(act.move_to(8.0, 10.0) - 8.0) <= 0.1             # and the link is still fine
+
+
+def test_a_firmware_reset_mid_move_is_detected_and_re_checked(harness):
+    proc, pty = harness
+    with connected(pty) as act:
+        act.start_move(30.0, 5.0)
+        time.sleep(0.3)
+        proc.send_signal(signal.SIGUSR1)                            # the harness resets the AVR
+        with pytest.raises(DeviceUnavailable, match="firmware reset"):
+            act.wait_until_settled(timeout_s=10.0)
+        assert any(getattr(e, "event", None) is Event.BOOT for e in act.events())
+        tel = act.status()
+        assert tel.state is State.IDLE and act.link_problem is None and act.stats["resets"] >= 1
+
+
+def test_a_host_that_dies_mid_move_leaves_the_motor_stopped_by_the_watchdog(harness):
+    _, pty = harness
+    host = subprocess.Popen([sys.executable, "-m", "rig", "actuator", "move", "--port", pty, "--to", "40",
+                             "--speed", "5"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert "moving to 40" in host.stderr.readline()
+    time.sleep(0.5)
+    host.kill()                                                     # no Ctrl-C handler runs: the host is silent
+    host.communicate(timeout=10)
+    time.sleep(0.8)                                                 # > the 500 ms watchdog
+    with connected(pty) as act:
+        tel = act.status()
+        assert tel.state is State.FAULT and tel.faults & Fault.WATCHDOG and tel.output == 0
+        first = tel.position_mm
+        time.sleep(0.3)
+        assert abs(act.status().position_mm - first) < 0.05            # not moving any more
+        with pytest.raises(ActuatorFault, match="FAULTED"):
+            act.start_move(10.0, 5.0)
+
+
+def test_the_harness_vanishing_mid_move_is_reported(harness):
+    proc, pty = harness
+    with connected(pty) as act:
+        act.start_move(30.0, 5.0)
+        time.sleep(0.2)
+        stop_process(proc)
+        with pytest.raises(DeviceUnavailable, match="link lost|port went away"):
+            act.wait_until_settled(timeout_s=10.0)
+        assert act.link_problem is not None
+
+
+def test_ctrl_c_over_simavr_stops_the_real_firmware(harness):
+    _, pty = harness
+    cmd = subprocess.Popen([sys.executable, "-m", "rig", "actuator", "move", "--port", pty, "--to", "40",
+                            "--speed", "5", "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert "moving to 40" in cmd.stderr.readline()
+    time.sleep(0.5)
+    cmd.send_signal(signal.SIGINT)
+    out, err = cmd.communicate(timeout=20)
+    assert cmd.returncode == 130, err
+    final = json.loads(out)
+    assert final["stopped"] and final["state"] == "IDLE" and final["position_mm"] < 39.0
+
+
+def test_open_actuator_simavr_url_starts_and_stops_its_own_harness(built):
+    act = open_actuator("simavr://?start-mm=6")
+    with act:
+        act.connect()
+        assert abs(act.status().position_mm - 6.0) < 0.2
+    assert act.process.poll() is not None
