@@ -132,22 +132,36 @@ class MarkerDetector:
             return {}
         cfg = self.config
         px = np.array([[b.x, b.y] for b in blobs])
+        diam = np.array([b.diameter_px for b in blobs])
         predicted, predict_tol = None, 0.0
         if self._planar:
             pts = self._plane(px)
+            expected = self._apparent_diameters(pts)
             tol, j1_prior, j1_tol, sign = cfg.identity_tol_mm, np.zeros(2), cfg.j1_tol_mm, 1.0
         else:
             if self._scale is None:
-                self._scale = float(np.median([b.diameter_px for b in blobs])) / cfg.marker_diameter_mm
+                self._scale = float(np.median(diam)) / cfg.marker_diameter_mm
             pts = px / self._scale
+            expected = np.full(len(blobs), self._scale * cfg.marker_diameter_mm)
             tol = cfg.uncalibrated_tol * float(np.mean(self._lengths))
             j1_prior, j1_tol, sign = self._j1_locked, cfg.j1_tol_mm, None
+        # Markers are all the same physical size: a blob of another apparent size is not one of them.
+        keep = np.flatnonzero((diam > 0.7 * expected) & (diam < 1.45 * expected))
+        if not len(keep):
+            return {}
         if self._track is not None:
             predicted = {n: self._to_plane((p + self._track.vel[n])[None])[0] for n, p in self._track.pos.items()}
             predict_tol = 3 * tol
-        ids = assign(pts, self._lengths, tol, j1_prior=j1_prior, j1_tol=j1_tol, predicted=predicted,
+        ids = assign(pts[keep], self._lengths, tol, j1_prior=j1_prior, j1_tol=j1_tol, predicted=predicted,
                      predict_tol=predict_tol, flexion_sign=sign)
-        return {n: blobs[i] for n, i in ids.items()}
+        return {n: blobs[keep[i]] for n, i in ids.items()}
+
+    def _apparent_diameters(self, plane_pts: np.ndarray) -> np.ndarray:
+        """Expected image diameter (px) of a marker disc at each plane point."""
+        r = self.config.marker_diameter_mm / 2
+        offs = np.array([[r, 0.0], [-r, 0.0], [0.0, r], [0.0, -r]])
+        proj = self.calibration.plane_to_pixel((plane_pts[:, None, :] + offs[None]).reshape(-1, 2)).reshape(-1, 4, 2)
+        return 0.5 * (np.hypot(*(proj[:, 0] - proj[:, 1]).T) + np.hypot(*(proj[:, 2] - proj[:, 3]).T))
 
     def _tracked(self, image: np.ndarray) -> tuple[dict[str, Blob], np.ndarray] | None:
         cfg, tr = self.config, self._track
@@ -231,8 +245,9 @@ class MarkerDetector:
         pts = plane if plane is not None else self._to_plane(raw)
         pos = dict(zip(names, pts))
         # Link lengths of consecutive markers that were both found.
-        tol = cfg.link_tol_mm if self._planar else cfg.uncalibrated_tol / 2 * float(np.mean(self._lengths))
-        for k in range(3):
+        # Only in mm: uncalibrated pseudo-mm carry the tilt and the lens (several %), no basis for a flag.
+        tol = cfg.link_tol_mm
+        for k in range(3 if self._planar else 0):
             a, b = NAMES[k], NAMES[k + 1]
             if a in pos and b in pos and abs(np.hypot(*(pos[b] - pos[a])) - self._lengths[k]) > tol:
                 det.flags.append("link_length_mismatch")

@@ -13,6 +13,9 @@ import numpy as np
 
 NAMES: tuple[str, ...] = ("J1", "J2", "J3", "TIP")
 _MISSING_COST = 30.0
+# A marker named only by a distance range (the one before it is missing) costs more than any gated link match
+# (at most 9: 3 sigma), so the chain prefers "J3 here, TIP missing" to "J3 missing, TIP here".
+_RANGE_ONLY_COST = 12.0
 
 
 def assign(points: np.ndarray, lengths: tuple[float, float, float], tol: float, *,
@@ -21,9 +24,28 @@ def assign(points: np.ndarray, lengths: tuple[float, float, float], tol: float, 
     """Best assignment name → index into ``points`` (N, 2); names left out are missing.
 
     ``tol`` is the link-length tolerance in the units of ``points``; ``flexion_sign`` +1 means relative joint
-    angles lie in (-40°, 175°) (model convention, calibrated), None allows either sense (uncalibrated image).
+    angles lie in (-20°, 175°) (model convention, calibrated); None means the image may be mirrored: both senses
+    are tried and the cheaper chain wins (each chain bends one way only).
     ``predicted`` (from tracking) adds a cost for straying from each marker's predicted position.
     """
+    # Uncalibrated (mirrored-or-not image, pseudo-mm): no naming across a gap, and no lone markers.
+    kw = dict(j1_prior=j1_prior, j1_tol=j1_tol, predicted=predicted, predict_tol=predict_tol,
+              strict=flexion_sign is None)
+    if flexion_sign is None:
+        a = _assign(points, lengths, tol, flexion_sign=1.0, **kw)
+        b = _assign(points, lengths, tol, flexion_sign=-1.0, **kw)
+        return (a if a[1] <= b[1] else b)[0]
+    return _assign(points, lengths, tol, flexion_sign=flexion_sign, **kw)[0]
+
+
+def _lone(j: int, ids: dict, j1_anchored: bool) -> bool:
+    """A named marker with no named chain neighbour (J1 counts as anchored when its position is locked)."""
+    if j == 0 and j1_anchored:
+        return False
+    return not ((j > 0 and NAMES[j - 1] in ids) or (j < 3 and NAMES[j + 1] in ids))
+
+
+def _assign(points, lengths, tol, *, j1_prior, j1_tol, predicted, predict_tol, flexion_sign, strict):
     n = len(points)
     sigma = tol / 3.0
     best = {"cost": np.inf, "ids": {}}
@@ -32,21 +54,21 @@ def assign(points: np.ndarray, lengths: tuple[float, float, float], tol: float, 
         if prev_dir is None:
             return True
         a = np.arctan2(prev_dir[0] * d[1] - prev_dir[1] * d[0], prev_dir @ d)
-        if flexion_sign is None:
-            return abs(a) < np.radians(175)
-        return np.radians(-40) < flexion_sign * a < np.radians(175)
+        return np.radians(-20) < flexion_sign * a < np.radians(175)
 
     def pred_cost(name, i):
         if not predicted or name not in predicted or predict_tol <= 0:
             return 0.0
         dd = float(np.hypot(*(points[i] - predicted[name])))
-        return (dd / predict_tol) ** 2 if dd < 3 * predict_tol else np.inf
+        return min((dd / predict_tol) ** 2, 4.0)      # a preference, never a gate: the linkage may have jumped
 
     def search(k, last_pt, last_k, extra_tol, prev_dir, used, cost, ids):
         # last_pt: position of the last named marker (index last_k), or of J1's prior when J1 is missing.
         if cost >= best["cost"]:
             return
         if k == 4:
+            if strict and any(_lone(j, ids, j1_prior is not None) for j, nm in enumerate(NAMES) if nm in ids):
+                return
             best["cost"], best["ids"] = cost, dict(ids)
             return
         name = NAMES[k]
@@ -73,9 +95,11 @@ def assign(points: np.ndarray, lengths: tuple[float, float, float], tol: float, 
                         continue
                     c = (res / (sigma + extra_tol / 3)) ** 2
                 else:                                   # a marker in between is missing: only a range
+                    if strict:
+                        continue
                     if dist > sum(lengths[last_k:k]) + tol + extra_tol or dist < 0.2 * lengths[k - 1]:
                         continue
-                    c, d = 0.0, None
+                    c, d = _RANGE_ONLY_COST, None
             c += pred_cost(name, i)
             if not np.isfinite(c):
                 continue
@@ -85,8 +109,10 @@ def assign(points: np.ndarray, lengths: tuple[float, float, float], tol: float, 
         # This marker missing (J1 missing: its fixed prior stands in for the next link).
         if k == 0 and j1_prior is not None:
             search(1, j1_prior, 0, j1_tol, None, used, cost + _MISSING_COST, ids)
+        elif strict:       # the next marker starts a new, unanchored stretch of the chain
+            search(k + 1, None, None, 0.0, None, used, cost + _MISSING_COST, ids)
         else:
             search(k + 1, last_pt, last_k, extra_tol, None, used, cost + _MISSING_COST, ids)
 
     search(0, None, None, 0.0, None, frozenset(), 0.0, {})
-    return best["ids"]
+    return best["ids"], best["cost"]

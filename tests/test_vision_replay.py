@@ -1,0 +1,144 @@
+"""Replay tests: the detector on rendered sequences with known truth (centroids, angles, identity, occlusion)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from rig.model import forward, load_design
+from rig.sim._render import Renderer, RenderConditions, default_sim_calibration
+from rig.vision import MarkerDetector, find_blobs
+
+DESIGN = load_design("paper-optimized")
+CAL = default_sim_calibration()          # has lens distortion (k1 = -0.1) and a tilted plane
+
+
+def _sequence(conditions, n=24, seed=0, design=DESIGN, theta1_deg=(0.0, 37.0)):
+    r = Renderer(CAL, design, conditions, seed=seed)
+    pose = forward(design, np.radians(np.linspace(*theta1_deg, n)))
+    return [r.render(pose.theta1[i], pose.theta2[i], pose.theta3[i]) for i in range(n)]
+
+
+def _replay(frames, detector, reset_each=False):
+    """Centroid errors (px), angle errors (deg), identity errors, detections."""
+    px_err, ang_err, identity_errors, dets = [], [], 0, []
+    for f in frames:
+        if reset_each:
+            detector.reset()
+        d = detector.detect(f.image)
+        dets.append(d)
+        for name, p in d.markers.items():
+            e = np.subtract(p, f.markers_px[name])
+            if np.hypot(*e) > 2.0:          # named the wrong blob
+                identity_errors += 1
+            else:
+                px_err.append(e)
+        truth = np.degrees(f.theta_rad)
+        ang_err.append([np.nan if a is None else a - t for a, t in zip(d.theta_deg, truth)])
+    return np.array(px_err), np.array(ang_err), identity_errors, dets
+
+
+def _rms(e):
+    return float(np.sqrt(np.nanmean(np.sum(e ** 2, axis=1)) if e.ndim == 2 and e.shape[1] == 2 else np.nanmean(e ** 2)))
+
+
+@pytest.fixture(scope="module")
+def clean_frames():
+    return _sequence(RenderConditions(), n=30)
+
+
+@pytest.fixture(scope="module")
+def hard_frames():
+    return _sequence(RenderConditions(noise_sigma=3.0, blur_px=4.0, blur_angle_deg=60, distractors=10), n=30, seed=7)
+
+
+def test_clean_frames_give_centroids_within_005_px_and_angles_within_005_deg(clean_frames):
+    px, ang, wrong, dets = _replay(clean_frames, MarkerDetector(CAL, DESIGN))
+    assert wrong == 0 and len(px) == 4 * len(clean_frames)
+    assert _rms(px) <= 0.05
+    assert np.all(np.sqrt(np.mean(ang ** 2, axis=0)) <= 0.05)
+    assert all(not d.flags for d in dets)
+
+
+def test_noise_blur_and_distortion_stay_within_02_px_and_02_deg_with_no_identity_errors(hard_frames):
+    px, ang, wrong, dets = _replay(hard_frames, MarkerDetector(CAL, DESIGN))
+    assert wrong == 0 and len(px) == 4 * len(hard_frames)
+    assert _rms(px) <= 0.2
+    assert np.all(np.sqrt(np.mean(ang ** 2, axis=0)) <= 0.2)
+
+
+def test_distractors_never_get_a_marker_name_even_without_tracking(hard_frames):
+    assert len(find_blobs(hard_frames[0].image, MarkerDetector(CAL, DESIGN).config)) > 4   # they are really there
+    _, _, wrong, dets = _replay(hard_frames, MarkerDetector(CAL, DESIGN), reset_each=True)
+    assert wrong == 0
+    assert all(not d.missing for d in dets)
+
+
+def test_the_perspective_correction_brings_blob_centroids_to_the_disc_centres(clean_frames):
+    det = MarkerDetector(CAL, DESIGN)
+    raw_err, cor_err = [], []
+    for f in clean_frames[:10]:
+        d = det.detect(f.image)
+        for b in find_blobs(f.image, det.config):
+            name = min(f.markers_px, key=lambda n: np.hypot(b.x - f.markers_px[n][0], b.y - f.markers_px[n][1]))
+            raw_err.append(np.subtract((b.x, b.y), f.markers_px[name]))
+            cor_err.append(np.subtract(d.markers[name], f.markers_px[name]))
+    assert _rms(np.array(cor_err)) < 0.6 * _rms(np.array(raw_err))
+
+
+@pytest.mark.parametrize("hidden", ["J1", "J2", "J3", "TIP"])
+def test_an_occluded_marker_is_reported_missing_and_no_angle_uses_it(hidden):
+    frames = _sequence(RenderConditions(occlude=[hidden], distractors=6, noise_sigma=1.0), n=12, seed=2)
+    px, ang, wrong, dets = _replay(frames, MarkerDetector(CAL, DESIGN))
+    assert wrong == 0
+    depends = {"J1": [0], "J2": [0, 1], "J3": [1, 2], "TIP": [2]}[hidden]
+    for d in dets:
+        assert d.missing == [hidden] and hidden not in d.markers and f"missing:{hidden}" in d.flags
+        for k in range(3):
+            assert (d.theta_deg[k] is None) == (k in depends)
+    # the angles that can still be measured are as good as ever
+    good = [k for k in range(3) if k not in depends]
+    assert np.all(np.sqrt(np.mean(ang[:, good] ** 2, axis=0)) <= 0.05)
+
+
+def test_tracking_takes_the_windowed_path_after_the_first_frame_and_reset_forgets(clean_frames):
+    det = MarkerDetector(CAL, DESIGN)
+    flags = [det.detect(f.image).tracked for f in clean_frames[:8]]
+    assert flags[0] is False and all(flags[2:])
+    det.reset()
+    assert det.detect(clean_frames[8].image).tracked is False
+
+
+def test_a_lost_track_falls_back_to_the_full_frame_and_finds_the_markers_again(clean_frames):
+    det = MarkerDetector(CAL, DESIGN)
+    det.detect(clean_frames[0].image)
+    det.detect(clean_frames[1].image)
+    d = det.detect(clean_frames[20].image)          # a jump far beyond the predicted windows
+    assert d.tracked is False and not d.missing
+    for name, p in d.markers.items():
+        assert np.hypot(*np.subtract(p, clean_frames[20].markers_px[name])) < 0.1
+
+
+def test_a_linkage_off_its_design_lengths_is_flagged(clean_frames):
+    longer = dataclasses.replace(DESIGN, l2=DESIGN.l2 + 2.5)
+    frames = _sequence(RenderConditions(), n=6, design=longer, theta1_deg=(5, 30))
+    _, _, wrong, dets = _replay(frames, MarkerDetector(CAL, DESIGN))
+    assert wrong == 0
+    assert all("link_length_mismatch" in d.flags for d in dets)
+    _, _, _, ok = _replay(clean_frames[:6], MarkerDetector(CAL, DESIGN))
+    assert all("link_length_mismatch" not in d.flags for d in ok)
+
+
+def test_dim_light_is_flagged_low_contrast_but_still_measured():
+    frames = _sequence(RenderConditions(illumination=0.28, noise_sigma=1.0), n=6, seed=1)
+    px, _, wrong, dets = _replay(frames, MarkerDetector(CAL, DESIGN))
+    assert wrong == 0 and len(px) == 24
+    assert all("low_contrast" in d.flags for d in dets)
+    assert _rms(px) <= 0.2
+
+
+def test_without_calibration_markers_are_named_by_link_ratios_and_no_angles_are_given(hard_frames):
+    px, ang, wrong, dets = _replay(hard_frames, MarkerDetector(None, DESIGN))
+    assert wrong == 0 and len(px) == 4 * len(hard_frames)
+    assert all(d.theta_deg == (None, None, None) and not d.plane_mm for d in dets)
+    assert _rms(px) <= 0.2     # raw blob centroids: no perspective correction without a calibration
