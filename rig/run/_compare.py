@@ -63,4 +63,8 @@ def run_summary(frames, min_model_deg: float = 10.0) -> dict:
         out[f"theta{j}_max_error_percent"] = max_percent_error(meas, model, min_model_deg)
         out[f"theta{j}_max_abs_error_deg"] = float(np.max(np.abs(err[ok]))) if ok.any() else None
         out[f"theta{j}_rms_error_deg"] = float(np.sqrt(np.mean(err[ok] ** 2))) if ok.any() else None
+        if "phase" in frames:
+            for phase in ("extend", "retract"):
+                sel = (frames["phase"] == phase).to_numpy(bool)
+                out[f"theta{j}_max_error_percent_{phase}"] = max_percent_error(meas[sel], model[sel], min_model_deg)
     return out

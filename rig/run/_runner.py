@@ -30,7 +30,7 @@ from rig.run._compare import model_angles_deg, percent_errors, run_summary
 from rig.run._plan import Capture, Hold, Move
 
 POINTS = ("J1", "J2", "J3", "TIP")
-_SUMMARY_COLUMNS = ("theta1_deg", "theta2_deg", "theta3_deg", "theta2_model_deg", "theta3_model_deg")
+_SUMMARY_COLUMNS = ("phase", "theta1_deg", "theta2_deg", "theta3_deg", "theta2_model_deg", "theta3_model_deg")
 
 
 @dataclass

@@ -1,0 +1,9 @@
+"""Shared by tests/test_run_*.py: a small, fast simulated-rig configuration."""
+
+from rig.run import config_from_dict
+
+
+def small_config(**profile):
+    """30 fps, light noise: a 1-2 s --fast run takes a couple of seconds on the shared machine."""
+    return config_from_dict({"sim": {"fps": 30.0, "render": {"noise_sigma": 1.0}},
+                             "profile": {"duration_s": 1.5, **profile}}, "<test>")
