@@ -4,7 +4,6 @@ Skipped when the firmware or harness is not built and CI is unset; a failure whe
 """
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -15,37 +14,31 @@ import serial
 
 from rig.errors import ActuatorFault, DeviceUnavailable
 from rig.hardware import Command, Event, Fault, State, encode_frame, open_actuator
-from rig.hardware._open import FIRMWARE_ELF, HARNESS, start_harness, stop_process
 from rig.hardware._serial_actuator import SerialActuator
 from rig.hardware._actuator import OutOfRangeError
 
 pytestmark = [pytest.mark.simavr, pytest.mark.timeout(90)]
 
 
+try:   # the firmware helper's fixtures: build once per session, start the harness, skip/fail by CI
+    from fixtures_firmware import build_firmware, skip_or_fail_without_toolchain, start_harness, stop_harness
+except ImportError:
+    from tests.fixtures_firmware import (build_firmware, skip_or_fail_without_toolchain,  # type: ignore[no-redef]
+                                         start_harness, stop_harness)
+
+
 @pytest.fixture(scope="module")
 def built():
-    try:
-        from tests.fixtures_firmware import build_firmware   # the firmware helper's builder, once it exists
-    except ImportError:
-        build_firmware = None
-    if build_firmware is not None:
-        build_firmware()
-    elif not (FIRMWARE_ELF.exists() and HARNESS.exists()):
-        try:
-            from rig.cli._hardware import ensure_firmware_built
-            ensure_firmware_built()
-        except Exception as exc:   # noqa: BLE001 - reported as skip or failure below
-            if os.environ.get("CI"):
-                pytest.fail(f"firmware/simavr harness not available in CI: {exc}")
-            pytest.skip(f"firmware/simavr harness not available: {exc}")
+    skip_or_fail_without_toolchain()
+    build_firmware()
     return True
 
 
 @pytest.fixture
 def harness(built):
-    proc, pty = start_harness(["--start-mm", "5"])
+    proc, pty = start_harness("--start-mm", "5")
     yield proc, pty
-    stop_process(proc)
+    stop_harness(proc)
 
 
 def connected(pty):
@@ -127,7 +120,7 @@ def test_the_harness_vanishing_mid_move_is_reported(harness):
     with connected(pty) as act:
         act.start_move(30.0, 5.0)
         time.sleep(0.2)
-        stop_process(proc)
+        stop_harness(proc)
         with pytest.raises(DeviceUnavailable, match="link lost|port went away"):
             act.wait_until_settled(timeout_s=10.0)
         assert act.link_problem is not None

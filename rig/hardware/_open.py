@@ -9,7 +9,9 @@
 
 from __future__ import annotations
 
+import select
 import subprocess
+import tempfile
 from pathlib import Path
 from urllib.parse import parse_qsl, urlsplit
 
@@ -83,20 +85,25 @@ class _SimavrActuator(SerialActuator):
             stop_process(self.process)
 
 
-def start_harness(options: list[str], elf: Path = FIRMWARE_ELF, harness: Path = HARNESS
-                  ) -> tuple[subprocess.Popen, str]:
+def start_harness(options: list[str], elf: Path = FIRMWARE_ELF, harness: Path = HARNESS,
+                  timeout_s: float = 10.0) -> tuple[subprocess.Popen, str]:
     """Start the simavr harness and return (process, pty path) from its first stdout line."""
     for path, make in ((harness, "make -C firmware sim"), (elf, "make -C firmware")):
         if not path.exists():
             raise DeviceUnavailable(f"{path} is missing; build it with `{make}` (or run `rig firmware sim`)")
-    proc = subprocess.Popen([str(harness), str(elf), *options], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)
-    line = proc.stdout.readline().strip()
+    # stderr goes to a file: an unread pipe would fill up and stall the harness.
+    log = tempfile.TemporaryFile(mode="w+")
+    proc = subprocess.Popen([str(harness), str(elf), *options], stdout=subprocess.PIPE, stderr=log, text=True,
+                            start_new_session=True)
+    ready, _, _ = select.select([proc.stdout], [], [], timeout_s)
+    line = proc.stdout.readline().strip() if ready else ""
     if not line.startswith("PTY "):
         stop_process(proc)
-        err = proc.stderr.read().strip().splitlines() if proc.stderr else []
-        raise DeviceUnavailable(f"simavr harness did not print 'PTY <path>' (got {line!r}; "
+        log.seek(0)
+        err = log.read().strip().splitlines()
+        raise DeviceUnavailable(f"simavr harness did not print 'PTY <path>' within {timeout_s:g} s (got {line!r}; "
                                 f"{err[-1] if err else 'no stderr'})")
+    log.close()
     return proc, line.split(None, 1)[1]
 
 
@@ -108,9 +115,8 @@ def stop_process(proc: subprocess.Popen) -> None:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
-    for stream in (proc.stdout, proc.stderr):
-        if stream:
-            stream.close()
+    if proc.stdout:
+        proc.stdout.close()
 
 
 def _open_simavr(url: str, clock, **kw) -> SerialActuator:
