@@ -145,3 +145,16 @@ def test_open_actuator_simavr_url_starts_and_stops_its_own_harness(built):
         act.connect()
         assert abs(act.status().position_mm - 6.0) < 0.2
     assert act.process.poll() is not None
+
+
+def test_rig_firmware_sim_prints_the_pty_first_and_stops_the_harness_on_ctrl_c(built):
+    proc = subprocess.Popen([sys.executable, "-m", "rig", "firmware", "sim", "--start-mm", "7"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    first = proc.stdout.readline().strip()
+    assert first.startswith("PTY /dev/")
+    pty = first.split(None, 1)[1]
+    with connected(pty) as act:
+        assert abs(act.status().position_mm - 7.0) < 0.2
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=20)
+    assert proc.returncode == 0 and "stopping the simavr harness" in err and "Traceback" not in err
