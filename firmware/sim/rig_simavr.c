@@ -7,7 +7,8 @@
  *              [--start-mm 5] [--stall-at MM] [--noise-mv 3] [--seed N] [--log FILE]
  *
  * stdout carries exactly one line, "PTY /dev/pts/N" (flushed); everything else goes to stderr.
- * SIGUSR1 resets the AVR (the plant keeps its state); SIGINT/SIGTERM end the run.
+ * SIGUSR1 resets the AVR (the plant keeps its state); SIGINT/SIGTERM end the run, and so does the death of
+ * the process that started it.
  */
 #define _GNU_SOURCE
 #include <errno.h>
@@ -321,7 +322,14 @@ int main(int argc, char **argv)
     avr_cycle_count_t cycle0 = avr->cycle;
     unsigned long resets = 0;
     int state = cpu_Running;
+    pid_t parent = getppid();
+    unsigned loops = 0;
     while (!stop_requested) {
+        /* An orphaned harness (its test or CLI died without stopping it) would spin forever: end it. */
+        if (++loops % 1024 == 0 && getppid() != parent) {
+            fprintf(stderr, "rig_simavr: parent process gone: stopping\n");
+            break;
+        }
         for (int k = 0; k < 2000 && state != cpu_Done && state != cpu_Crashed; k++)
             state = avr_run(avr);
         if (state == cpu_Done || state == cpu_Crashed) {
