@@ -13,9 +13,9 @@ import pytest
 import serial
 
 from rig.errors import ActuatorFault, DeviceUnavailable
-from rig.hardware import Command, Event, Fault, State, encode_frame, open_actuator
+from rig.hardware import Command, Event, Fault, OutOfRangeError, State, encode_frame, open_actuator
 from rig.hardware._serial_actuator import SerialActuator
-from rig.hardware._actuator import OutOfRangeError
+
 
 pytestmark = [pytest.mark.simavr, pytest.mark.timeout(90)]
 

@@ -131,7 +131,7 @@ class SerialActuator(Actuator):
             return
         try:
             if self._connected and self._port_ok:
-                was_faulted = self._latest is not None and self._latest.state == State.FAULT
+                was_faulted = self._latest is not None and self._latest.state in (State.FAULT, State.ESTOP)
                 self._command(Command.ESTOP)
                 if not was_faulted:
                     self._command(Command.CLEAR_FAULT)
