@@ -251,6 +251,19 @@ class Runner:
     def _drain_actuator(self) -> None:
         act = self.actuator
         tels = act.poll()
+        self._record_telemetry(tels)
+        if tels:
+            last = tels[-1]
+            if int(last.faults) or getattr(last.state, "name", "") in ("FAULT", "ESTOP"):
+                raise _Stop("failed", f"actuator fault: state {getattr(last.state, 'name', last.state)}, "
+                                      f"faults {last.faults!r}")
+        for ev in act.events():
+            self._event("device", str(ev))
+        problem = getattr(act, "link_problem", None)
+        if problem and problem != "closed":
+            raise _Stop("failed", f"actuator link lost: {problem}")
+
+    def _record_telemetry(self, tels) -> None:
         rows = []
         for tel in tels:
             self._tel.append((tel.t_host_s, tel.position_mm))
@@ -262,15 +275,6 @@ class Runner:
         if tels:
             self._latest_tel = tels[-1]
             self.writer.add_telemetry(rows)
-            last = tels[-1]
-            if int(last.faults) or getattr(last.state, "name", "") in ("FAULT", "ESTOP"):
-                raise _Stop("failed", f"actuator fault: state {getattr(last.state, 'name', last.state)}, "
-                                      f"faults {last.faults!r}")
-        for ev in act.events():
-            self._event("device", str(ev))
-        problem = getattr(act, "link_problem", None)
-        if problem and problem != "closed":
-            raise _Stop("failed", f"actuator link lost: {problem}")
 
     def _stroke_at(self, t: float) -> float:
         """Actuator position at time t: linear interpolation of telemetry (≤ 50 ms extrapolation past the last)."""
@@ -350,11 +354,18 @@ class Runner:
         note = ""
         try:
             self.actuator.stop()
-            tel = self.actuator.status()
-            self._event("device", f"actuator stopped: state {getattr(tel.state, 'name', tel.state)} "
-                                  f"at {tel.position_mm:.3f} mm")
         except Exception as exc:  # noqa: BLE001 - the link may be gone; close() tries again
             note = f"stop command failed ({exc}); the firmware watchdog stops the motor"
+        if not note:
+            try:
+                self.clock.sleep(0.06)          # a few telemetry periods: record the state after the stop
+                tels = self.actuator.poll()
+                tel = tels[-1] if tels else self.actuator.status()
+                self._record_telemetry(tels)
+                self._event("device", f"actuator stopped: state {getattr(tel.state, 'name', tel.state)} "
+                                      f"at {tel.position_mm:.3f} mm")
+            except Exception:  # noqa: BLE001 - recording the stop is best effort (the disk may be full)
+                pass
         try:
             self.actuator.close()
         except Exception as exc:  # noqa: BLE001

@@ -1,0 +1,114 @@
+"""Safety and faults: whatever ends a run, the actuator ends stopped and the dataset says why, with nothing lost."""
+
+import errno
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from rig.data import open_dataset
+from rig.run import run_experiment
+
+from _run_helpers import small_config
+
+
+def _run_with(tmp_path, on_frame=None, write_bytes=None, duration_s=3.0):
+    holder = {}
+    result = run_experiment(small_config(), sim=True, fast=True, out_dir=tmp_path / "ds", duration_s=duration_s,
+                            on_frame=on_frame, write_bytes=write_bytes, prepare=lambda r: holder.setdefault("runner", r))
+    return result, holder["runner"], open_dataset(tmp_path / "ds")
+
+
+def _assert_stopped(runner):
+    fw = runner.actuator.firmware   # the sim's firmware: drive off, not moving (the motor then coasts to rest)
+    assert fw.state.name in ("IDLE", "HOLDING") and fw.output == 0
+
+
+def test_a_camera_lost_mid_run_stops_safely_fails_with_the_reason_and_keeps_the_frames(tmp_path):
+    def on_frame(runner):
+        if runner.frames == 12:
+            runner.camera.lost = True
+
+    result, runner, ds = _run_with(tmp_path, on_frame)
+    assert result.status == "failed" and "camera" in result.reason
+    assert ds.status == "failed" and "camera" in ds.manifest["reason"]
+    assert len(ds.frames) == 12 and ds.read_image(11) is not None
+    _assert_stopped(runner)
+
+
+def test_the_serial_link_lost_mid_run_fails_the_run_with_the_reason_and_keeps_the_data(tmp_path):
+    def on_frame(runner):
+        if runner.frames == 12:
+            runner.actuator.transport.vanish()
+
+    result, runner, ds = _run_with(tmp_path, on_frame)
+    assert result.status == "failed" and "link" in result.reason.lower()
+    assert ds.status == "failed" and len(ds.frames) >= 12
+    assert len(ds.telemetry) > 0
+
+
+def test_a_full_disk_stops_the_run_safely_and_says_so(tmp_path):
+    images = []
+
+    def write_bytes(path, data):
+        if path.suffix == ".png":
+            if len(images) >= 15:
+                raise OSError(errno.ENOSPC, "No space left on device", str(path))
+            images.append(path)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_bytes(data)
+        os.replace(tmp, path)
+
+    result, runner, ds = _run_with(tmp_path, write_bytes=write_bytes)
+    assert result.status == "failed" and "no space left on device" in result.reason
+    assert ds.status == "failed" and result.frames < 3.0 * 30
+    assert ds.read_image(14) is not None and len(ds.frames) >= 15
+    _assert_stopped(runner)
+
+
+def _start_cli_run(tmp_path, *extra):
+    out = tmp_path / "ds"
+    proc = subprocess.Popen([sys.executable, "-c", "from rig.cli import main; main()", "run", "--sim", "--fast", "--duration", "600",
+                             "--out", str(out), "--json", "--no-progress", *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    deadline = time.monotonic() + 90
+    while not list((out / "tables" / "frames").glob("part-*.parquet")):
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            pytest.fail(f"run did not start recording: {proc.communicate()[1][-2000:]}")
+        time.sleep(0.1)
+    return proc, out
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_sigint_or_sigterm_stops_the_actuator_first_and_closes_the_dataset_aborted(tmp_path, sig):
+    proc, out = _start_cli_run(tmp_path)
+    proc.send_signal(sig)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr[-2000:]
+    summary = json.loads(stdout.strip().splitlines()[-1])
+    assert summary["status"] == "aborted" and signal.Signals(sig).name in summary["reason"]
+    ds = open_dataset(out)
+    assert ds.status == "aborted" and len(ds.frames) == summary["frames"] > 0
+    details = ds.events["detail"].tolist()
+    i_stopped = next(i for i, d in enumerate(details) if d.startswith("actuator stopped"))
+    assert i_stopped < len(details) - 1 and ds.events["kind"].iloc[-1] == "stop"
+    assert "MOVING" not in details[i_stopped]
+
+
+def test_kill_9_leaves_a_dataset_readable_up_to_the_last_flush(tmp_path):
+    proc, out = _start_cli_run(tmp_path)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=30)
+    ds = open_dataset(out)
+    assert ds.status == "incomplete" and any("killed" in p for p in ds.problems)
+    assert len(ds.frames) > 0
+    assert ds.frames["frame"].tolist() == list(range(len(ds.frames)))
+    assert ds.read_image(0) is not None
