@@ -1,6 +1,8 @@
 """The real driver (SerialActuator) against the in-process firmware model, on a virtual clock: deterministic, fast."""
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import rig.sim._firmware_model as fm
 from rig.errors import ActuatorFault, DeviceTimeout, DeviceUnavailable, ProtocolError
@@ -359,3 +361,33 @@ def test_the_same_driver_runs_the_sim_in_real_time_with_its_reader_thread():
         assert act._thread is not None and act._thread.is_alive()
         assert act.ping() < 0.1
     assert act.closed_telemetry.state is State.IDLE and not act._thread.is_alive()
+
+
+FAULTS = ["garbage", "flip", "drop", "truncate", "drop_host", "silence", "reset"]
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from(FAULTS), st.integers(1, 4)), min_size=1, max_size=12),
+       st.integers(0, 2**16))
+def test_under_any_mix_of_link_faults_only_sent_telemetry_is_accepted_and_the_driver_recovers(faults, seed):
+    act, clock = connected(f"sim://?start_mm=5&seed={seed}")
+    act.poll()
+    sent = record_sent_telemetry(act)
+    tp = act.transport
+    accepted = []
+    act.start_move(30.0, 10.0)
+    for kind, n in faults:
+        if kind == "garbage":
+            tp.inject_garbage(bytes((seed * k) & 0xFF for k in range(n * 7)))
+        elif kind == "silence":
+            tp.silence(0.1 * n)
+        elif kind == "reset":
+            tp.reset_firmware()
+        else:
+            getattr(tp, {"flip": "corrupt_next", "drop": "drop_next", "truncate": "truncate_next",
+                         "drop_host": "drop_host_next"}[kind])(n)
+        accepted += run_for(act, clock, 0.1)
+    accepted += run_for(act, clock, 0.6)
+    assert all((round(t.t_device_s * 1000), round(t.position_mm * 1000)) in sent for t in accepted)
+    tel = act.status()                       # re-checks whatever happened, then answers
+    assert act.link_problem is None and (round(tel.t_device_s * 1000), round(tel.position_mm * 1000)) in sent
