@@ -113,6 +113,10 @@ void protocol_init(rig_protocol_t *p, const rig_hal_t *hal, rig_controller_t *ct
     p->ctl = ctl;
     p->telemetry_ms = RIG_DEFAULT_TELEMETRY_MS;
     p->last_telemetry_ms = hal->millis();
+    /* A reset can cut a frame mid-way on the wire: a lone delimiter first ends it, so EVENT BOOT is not
+     * glued to its remains (receivers skip empty frames). */
+    static const uint8_t delimiter = 0;
+    hal->serial_write(&delimiter, 1);
     protocol_send_event(p, RIG_EVENT_BOOT);
 }
 

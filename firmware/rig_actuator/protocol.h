@@ -46,7 +46,7 @@ typedef struct rig_protocol {
     rig_protocol_stats_t stats;
 } rig_protocol_t;
 
-/* Reset the parser and send EVENT BOOT. */
+/* Reset the parser and send a lone 0x00 then EVENT BOOT. */
 void protocol_init(rig_protocol_t *p, const rig_hal_t *hal, rig_controller_t *ctl);
 /* Read every waiting byte, handle complete frames, send telemetry when due. */
 void protocol_poll(rig_protocol_t *p);

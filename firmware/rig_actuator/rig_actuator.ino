@@ -6,6 +6,7 @@
  */
 #include <Arduino.h>
 #include <avr/interrupt.h>
+#include <avr/wdt.h>
 #include <util/atomic.h>
 
 #include "hal.h"
@@ -88,6 +89,9 @@ static void adc_start(void)
 
 void setup()
 {
+    /* A watchdog reset leaves the watchdog running: disarm it before anything slow. */
+    MCUSR = 0;
+    wdt_disable();
     /* Motor off before anything else. */
     pinMode(PIN_IN1, OUTPUT);
     pinMode(PIN_IN2, OUTPUT);
@@ -98,10 +102,14 @@ void setup()
     controller_init(&controller, &hal);
     protocol_init(&protocol, &hal, &controller);
     next_tick_us = micros();
+    /* If the firmware ever hangs, the AVR resets: its pins go high-impedance and the H-bridge inputs are
+     * pulled low, so the motor stops; the host then sees EVENT BOOT. */
+    wdt_enable(WDTO_250MS);
 }
 
 void loop()
 {
+    wdt_reset();
     protocol_poll(&protocol);
     uint32_t now_us = micros();
     if ((int32_t)(now_us - next_tick_us) >= 0) {

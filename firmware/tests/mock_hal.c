@@ -91,6 +91,8 @@ size_t frame_build(uint8_t type, uint8_t seq, const void *payload, uint8_t len, 
 
 int frame_next(size_t *pos, frame_t *f)
 {
+    while (*pos < mock.tx_len && mock.tx[*pos] == 0)
+        (*pos)++; /* empty frames: idle line */
     size_t start = *pos, end = start;
     while (end < mock.tx_len && mock.tx[end] != 0)
         end++;

@@ -67,6 +67,8 @@ static void test_boot_sends_the_boot_event_first(void)
 {
     setup();
     frame_t f;
+    CHECK(mock.tx_len > 0 && mock.tx[0] == 0, "a lone delimiter first ends any frame cut by the reset");
+    rd = 1;
     CHECK(frame_next(&rd, &f) == 1 && f.type == RIG_MSG_EVENT && f.payload[0] == RIG_EVENT_BOOT && f.len == 5,
           "first frame type %#x", f.type);
     CHECK(f.seq == 0, "device seq starts at 0");
