@@ -142,3 +142,19 @@ def test_without_calibration_markers_are_named_by_link_ratios_and_no_angles_are_
     assert wrong == 0 and len(px) == 4 * len(hard_frames)
     assert all(d.theta_deg == (None, None, None) and not d.plane_mm for d in dets)
     assert _rms(px) <= 0.2     # raw blob centroids: no perspective correction without a calibration
+
+
+def test_without_calibration_a_partial_chain_is_never_named_before_j1_was_anchored():
+    frames = _sequence(RenderConditions(occlude=["J3"], distractors=8), n=8, seed=2)
+    _, _, wrong, dets = _replay(frames, MarkerDetector(None, DESIGN), reset_each=True)
+    assert wrong == 0
+    assert all(d.markers == {} and "unanchored_chain" in d.flags for d in dets)
+
+
+def test_without_calibration_j1_seen_once_anchors_the_chain_through_a_later_occlusion():
+    full = _sequence(RenderConditions(distractors=8), n=4, seed=2, theta1_deg=(0, 4))
+    hidden = _sequence(RenderConditions(occlude=["J3"], distractors=8), n=6, seed=2, theta1_deg=(5, 10))
+    det = MarkerDetector(None, DESIGN)
+    _, _, wrong, dets = _replay(full + hidden, det)
+    assert wrong == 0
+    assert all(d.missing == ["J3"] for d in dets[4:])

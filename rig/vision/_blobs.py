@@ -27,7 +27,12 @@ class Blob:
     diameter_px: float
     aspect: float
     contrast: float
-    area_px: float
+    area_px: float          # covered area (sum of coverage weights): blur and noise leave it unbiased
+
+    @property
+    def equiv_diameter_px(self) -> float:
+        """Diameter of the disc with the blob's covered area (subpixel; unchanged by motion blur)."""
+        return float(2.0 * np.sqrt(max(self.area_px, 0.0) / np.pi))
 
 
 def _hsv_mask(bgr: np.ndarray, cfg: MarkerConfig) -> np.ndarray:

@@ -32,7 +32,7 @@ class MarkerConfig:
     identity_tol_mm: float = 4.0       # a link may be off its design length by this much and still be named
     link_tol_mm: float = 1.5           # ... beyond this the frame is flagged link_length_mismatch
     j1_tol_mm: float = 8.0             # J1 is fixed: within this of the calibrated origin
-    uncalibrated_tol: float = 0.15     # without a calibration: relative link-length tolerance
+    uncalibrated_tol: float = 0.12     # without a calibration: relative link-length tolerance (tilt, lens)
     min_contrast: float = 35.0         # marker minus surroundings along the marker's chroma (DN): below → low_contrast
     track_margin_px: float = 6.0       # search window beyond marker radius + predicted motion
 

@@ -90,14 +90,17 @@ class MarkerDetector:
         self._plane = _PlaneMapper(calibration) if self._planar else None
         self._offset_cache: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._track: _Track | None = None
+        self._unanchored = False                      # last full search found only a partial chain, no calibration
         self._j1_locked: np.ndarray | None = None     # uncalibrated: J1's pseudo-mm position once seen
         self._scale: float | None = None              # uncalibrated: px per (pseudo) mm
+        self._sign: float | None = None               # uncalibrated: bending sense in the image, once seen
 
     def reset(self) -> None:
         """Forget the track (next frame is searched in full)."""
         self._track = None
         self._j1_locked = None
         self._scale = None
+        self._sign = None
 
     # -- public ------------------------------------------------------------------------------------------------
     def detect(self, image: np.ndarray) -> Detection:
@@ -108,6 +111,7 @@ class MarkerDetector:
             if hit is not None:
                 return self._finish(hit[0], tracked=True, candidates=4, raw_plane=hit[1])
         blobs = find_blobs(image, self.config, self._axis)
+        self._unanchored = False
         found = self._identify(blobs)
         return self._finish(found, tracked=False, candidates=len(blobs))
 
@@ -132,7 +136,7 @@ class MarkerDetector:
             return {}
         cfg = self.config
         px = np.array([[b.x, b.y] for b in blobs])
-        diam = np.array([b.diameter_px for b in blobs])
+        diam = np.array([b.equiv_diameter_px for b in blobs])
         predicted, predict_tol = None, 0.0
         if self._planar:
             pts = self._plane(px)
@@ -140,20 +144,25 @@ class MarkerDetector:
             tol, j1_prior, j1_tol, sign = cfg.identity_tol_mm, np.zeros(2), cfg.j1_tol_mm, 1.0
         else:
             if self._scale is None:
-                self._scale = float(np.median(diam)) / cfg.marker_diameter_mm
+                self._scale = _common_size(diam) / cfg.marker_diameter_mm
             pts = px / self._scale
             expected = np.full(len(blobs), self._scale * cfg.marker_diameter_mm)
-            tol = cfg.uncalibrated_tol * float(np.mean(self._lengths))
-            j1_prior, j1_tol, sign = self._j1_locked, cfg.j1_tol_mm, None
+            tol = cfg.uncalibrated_tol * np.asarray(self._lengths)       # per link: the tilt scales each alike
+            j1_prior, j1_tol, sign = self._j1_locked, cfg.j1_tol_mm, self._sign
         # Markers are all the same physical size: a blob of another apparent size is not one of them.
-        keep = np.flatnonzero((diam > 0.7 * expected) & (diam < 1.45 * expected))
+        keep = np.flatnonzero((diam > 0.8 * expected) & (diam < 1.25 * expected))
         if not len(keep):
             return {}
         if self._track is not None:
             predicted = {n: self._to_plane((p + self._track.vel[n])[None])[0] for n, p in self._track.pos.items()}
-            predict_tol = 3 * tol
+            predict_tol = 3 * float(np.max(tol))
         ids = assign(pts[keep], self._lengths, tol, j1_prior=j1_prior, j1_tol=j1_tol, predicted=predicted,
                      predict_tol=predict_tol, flexion_sign=sign)
+        if not self._planar and j1_prior is None and len(ids) < 4:
+            # Without a calibration and before J1 was ever seen in a full chain, a partial chain has no anchor:
+            # any pair of blobs at the right distance would do. Report them missing rather than guess.
+            self._unanchored = True
+            return {}
         return {n: blobs[keep[i]] for n, i in ids.items()}
 
     def _apparent_diameters(self, plane_pts: np.ndarray) -> np.ndarray:
@@ -181,7 +190,7 @@ class MarkerDetector:
             found[name] = b
         # The chain must still fit the design (guards against a swap onto a blob that wandered into a window).
         pts = self._to_plane(np.array([[found[n].x, found[n].y] for n in NAMES]))
-        tol = cfg.identity_tol_mm if self._planar else cfg.uncalibrated_tol * float(np.mean(self._lengths))
+        tol = cfg.identity_tol_mm if self._planar else cfg.uncalibrated_tol * np.asarray(self._lengths)
         links = np.hypot(*(pts[1:] - pts[:-1]).T)
         if np.any(np.abs(links - self._lengths) > tol):
             return None
@@ -228,7 +237,7 @@ class MarkerDetector:
         det.missing = [n for n in NAMES if n not in found]
         det.flags = [f"missing:{n}" for n in det.missing]
         if not names:
-            det.flags.append("no_markers")
+            det.flags.append("unanchored_chain" if self._unanchored else "no_markers")
             self._track = None
             return det
         raw = np.array([[found[n].x, found[n].y] for n in names])
@@ -269,12 +278,23 @@ class MarkerDetector:
         if not self._planar:
             if "J1" in pos and self._j1_locked is None:
                 self._j1_locked = np.asarray(pos["J1"], float)
+            if len(names) == 4 and self._sign is None:
+                d = np.diff(raw, axis=0)
+                bend = float(np.sum(d[:-1, 0] * d[1:, 1] - d[:-1, 1] * d[1:, 0]))
+                self._sign = float(np.sign(bend)) if abs(bend) > 1e-9 else None
             if len(names) == 4 and self._j1_locked is not None:
                 # Refine the pixel scale from the named chain (links are known lengths).
                 links = np.hypot(*(raw[1:] - raw[:-1]).T)
                 scale = float(links.sum() / sum(self._lengths))
                 self._j1_locked = self._j1_locked * (self._scale / scale)
                 self._scale = scale
+
+
+def _common_size(diameters: np.ndarray) -> float:
+    """The apparent marker size: the diameter shared (within 10 %) by the most blobs; the markers are four equals."""
+    counts = [(np.sum(np.abs(diameters / d - 1) < 0.1), d) for d in diameters]
+    best = max(c for c, _ in counts)
+    return float(np.median([d for c, d in counts if c == best]))
 
 
 def _angles_deg(pos: dict[str, np.ndarray]):

@@ -18,12 +18,12 @@ _MISSING_COST = 30.0
 _RANGE_ONLY_COST = 12.0
 
 
-def assign(points: np.ndarray, lengths: tuple[float, float, float], tol: float, *,
+def assign(points: np.ndarray, lengths: tuple[float, float, float], tol, *,
            j1_prior: np.ndarray | None, j1_tol: float, predicted: dict[str, np.ndarray] | None = None,
            predict_tol: float = 0.0, flexion_sign: float | None = 1.0) -> dict[str, int]:
     """Best assignment name → index into ``points`` (N, 2); names left out are missing.
 
-    ``tol`` is the link-length tolerance in the units of ``points``; ``flexion_sign`` +1 means relative joint
+    ``tol`` is the link-length tolerance in the units of ``points`` (one number, or one per link); ``flexion_sign`` +1 means relative joint
     angles lie in (-20°, 175°) (model convention, calibrated); None means the image may be mirrored: both senses
     are tried and the cheaper chain wins (each chain bends one way only).
     ``predicted`` (from tracking) adds a cost for straying from each marker's predicted position.
@@ -47,7 +47,7 @@ def _lone(j: int, ids: dict, j1_anchored: bool) -> bool:
 
 def _assign(points, lengths, tol, *, j1_prior, j1_tol, predicted, predict_tol, flexion_sign, strict):
     n = len(points)
-    sigma = tol / 3.0
+    tols = np.broadcast_to(np.asarray(tol, float), (3,))
     best = {"cost": np.inf, "ids": {}}
 
     def rel_ok(prev_dir, d):
@@ -91,13 +91,14 @@ def _assign(points, lengths, tol, *, j1_prior, j1_tol, predicted, predict_tol, f
                 dist = float(np.hypot(*d))
                 if last_k == k - 1:                      # consecutive: the link length itself
                     res = dist - lengths[k - 1]
-                    if abs(res) > tol + extra_tol or not rel_ok(prev_dir, d):
+                    t = tols[k - 1] + extra_tol
+                    if abs(res) > t or not rel_ok(prev_dir, d):
                         continue
-                    c = (res / (sigma + extra_tol / 3)) ** 2
+                    c = (3 * res / t) ** 2
                 else:                                   # a marker in between is missing: only a range
                     if strict:
                         continue
-                    if dist > sum(lengths[last_k:k]) + tol + extra_tol or dist < 0.2 * lengths[k - 1]:
+                    if dist > sum(lengths[last_k:k]) + tols[last_k:k].sum() + extra_tol or dist < 0.2 * lengths[k - 1]:
                         continue
                     c, d = _RANGE_ONLY_COST, None
             c += pred_cost(name, i)
