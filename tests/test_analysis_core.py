@@ -57,10 +57,10 @@ def test_hysteresis_of_theta3_over_theta1_includes_joint_2s_play(sim):
 
 
 def test_identified_design_variables_lie_within_their_confidence_intervals():
-    # 95 % intervals: over several seeded runs at least ~85 % of (variable, run) pairs must cover the truth
-    # (the measured inputs of the predictors bias loop 2 by about half a sigma; docs/analysis.md).
+    # 95 % intervals: over eight seeded runs at least 85 % of (variable, run) pairs must cover the truth
+    # (measured ~90 %: the measured inputs of the predictors bias loop 2 by about half a sigma; docs/analysis.md).
     inside, total, identified = 0, 0, set()
-    for seed in range(4):
+    for seed in range(8):
         df, nominal, crank, truth = synthetic_frames(seed=10 + seed)
         check = analyze_frames(df, nominal, crank, truth=truth).truth_check()
         for name, v in check["variables"].items():

@@ -13,6 +13,7 @@ from rig.analysis._backlash import backlash, engaged_mask, hysteresis, public
 from rig.analysis._compare import PERCENT_FLOOR_DEG, add_model_columns, comparison, truth_errors
 from rig.analysis._frames import prepare_frames
 from rig.analysis._identify import Identification, identify
+from rig.analysis._predict import theta1_from_stroke
 from rig.model import Design, SliderCrank
 
 #: Per-frame columns written to the report's CSV (inputs first, then results).
@@ -133,6 +134,14 @@ def analyze_frames(frames: pd.DataFrame, design: Design, geometry: SliderCrank |
         ident = identify(df, design, geometry, {j: df[f"engaged{j}"].to_numpy() for j in (1, 2, 3)}, start)
         if not ident.success:
             problems.append(f"as-built fit: {ident.message}")
+        latency = ident.variables.get("latency_s")
+        if latency is not None and latency["value"]:
+            # θ1's backlash against the stroke the camera actually saw (the fitted latency removed).
+            seen = df["stroke_mm"] - df["stroke_velocity_mm_s"] * latency["value"]
+            df["pred1_deg"] = np.degrees(theta1_from_stroke(geometry, seen.to_numpy()))
+            df["resid1_deg"] = df["theta1_deg"] - df["pred1_deg"]
+            back["theta1"] = backlash(df, joints=(1,))["theta1"]
+            df["engaged1"] = back["theta1"]["engaged"]
     return Analysis(source, status, design, geometry, df, comp, hyst, back, ident, truth, truth_errors(df), problems)
 
 
@@ -151,5 +160,14 @@ def analyze_dataset(path: str | Path, *, identify_design: bool = True, frames: p
                           problems=problems, identify_design=identify_design)
 
 
-def _finite(x) -> float | None:
-    return float(x) if x is not None and math.isfinite(x) else None
+def jsonable(obj):
+    """A JSON-safe copy: numpy scalars and arrays to Python, NaN/inf to None."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple, np.ndarray)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj

@@ -78,11 +78,11 @@ def engaged_mask(df: pd.DataFrame, joint: int, backlash_deg: float | None) -> np
     return df[f"travel{joint}_deg"].to_numpy() > margin
 
 
-def backlash(df: pd.DataFrame) -> dict:
+def backlash(df: pd.DataFrame, joints=(1, 2, 3)) -> dict:
     """Play width per joint (degrees) against its kinematic predictor, two passes (margin from the first estimate)."""
     d = df["direction"].to_numpy()
     out = {}
-    for j in (1, 2, 3):
+    for j in joints:
         x, y = df[f"pred{j}_deg"], df[f"resid{j}_deg"]
         first = curve_gap(x, y, d, engaged_mask(df, j, None))
         est = first["gap"]

@@ -31,6 +31,7 @@ def add_model_columns(df: pd.DataFrame, design: Design, geometry) -> pd.DataFram
     th2m = np.radians(df["theta2_deg"].to_numpy())
     stroke = df["stroke_mm"].to_numpy()
     df["theta1_model_deg"] = np.degrees(theta1_from_stroke(geometry, stroke))
+    df["stroke_velocity_mm_s"] = stroke_velocity(df["t_s"].to_numpy(), stroke)
     th2_model, th3_model, _, _ = solve_kappa(design, th1m)
     df["theta2_model_deg"] = np.degrees(th2_model)
     df["theta3_model_deg"] = np.degrees(th3_model)
@@ -53,6 +54,18 @@ def add_model_columns(df: pd.DataFrame, design: Design, geometry) -> pd.DataFram
     for j in (1, 2, 3):
         df[f"travel{j}_deg"] = travel_since_reversal(df[f"pred{j}_deg"].to_numpy(), rev)
     return df
+
+
+def stroke_velocity(t_s, stroke_mm, smooth_frames: int = 5):
+    """d stroke / dt (mm/s) per frame, from the frame table (central differences, lightly smoothed); 0 where unknown."""
+    t = np.asarray(t_s, float)
+    u = pd.Series(np.asarray(stroke_mm, float)).interpolate(limit_area="inside").to_numpy()
+    if np.isfinite(u).sum() < 3 or len(np.unique(t)) < 3:
+        return np.zeros(len(t))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        v = np.gradient(u, t)
+    v = pd.Series(v).rolling(smooth_frames, center=True, min_periods=1).mean().to_numpy()
+    return np.nan_to_num(v, nan=0.0, posinf=0.0, neginf=0.0)
 
 
 def error_stats(df: pd.DataFrame, joint: int, mask=None) -> dict:

@@ -23,7 +23,8 @@ p ± 1.96·√C_kk. What the data determine is reported separately: the singular
 (scaled by τ: a value > 1 means that direction is pinned tighter than the tolerance), and per variable the
 data share 1 − C_kk/τ_k² (0: prior only, 1: data only). A variable is "identified" when its data share is
 ≥ ``IDENTIFIED_SHARE``; the rest stay essentially nominal, and their intervals are the prior's.
-The backlash widths have no prior (bounded ≥ 0).
+The backlash widths and the camera latency have no bound; a width may come out slightly negative when the true
+play is ~0 (left so: clipping would bias it). Solver: Levenberg-Marquardt (MINPACK), finite-difference Jacobian.
 """
 
 from __future__ import annotations
@@ -40,13 +41,18 @@ from rig.errors import ConfigError, DesignError
 from rig.model import DESIGN_VARIABLES, Design, SliderCrank
 
 SLIDER_VARIABLES: tuple[str, ...] = ("rb_mm", "beta_deg", "h_mm", "lc_mm", "u0_mm")
+#: The camera sees the actuator where it was this long before the frame's time stamp (exposure, transport and
+#: telemetry timing): θ1 is modelled at u − v·latency. A delay looks like backlash (a gap ∝ speed): it is
+#: separated from b1 only where the speed varies (acceleration, holds) and through the slider-crank's curvature.
+TIMING_VARIABLES: tuple[str, ...] = ("latency_s",)
 BACKLASH_VARIABLES: tuple[str, ...] = ("b1_deg", "b2_deg", "b3_deg")
 #: Prior σ of each variable around its nominal value: what a 3D-printed part and its assembly plausibly deviate.
 TOLERANCES: dict[str, float] = {
     "d1": 0.5, "d2": 0.5, "d3": 0.5, "d4": 0.5, "phi1": 2.0, "phi2": 2.0, "phi3": 2.0, "phi4": 2.0,
-    "rb_mm": 0.5, "beta_deg": 2.0, "h_mm": 0.5, "lc_mm": 0.5, "u0_mm": 0.5,
+    "rb_mm": 0.5, "beta_deg": 2.0, "h_mm": 0.5, "lc_mm": 0.5, "u0_mm": 0.5, "latency_s": 0.05,
 }
 IDENTIFIED_SHARE = 0.5
+LSQ_TOL = {"max_nfev": 4000}
 MAX_FIT_FRAMES = 20000
 #: Whitened residual given to a frame whose pose the trial parameters cannot assemble.
 UNASSEMBLED_RESIDUAL = 30.0
@@ -83,8 +89,33 @@ class Identification:
         }
 
 
+def residual_inflation(whitened_residuals, max_lag: int = 200) -> float:
+    """Variance inflation 1 + 2·Σ_k w_k·ρ_k (Bartlett weights) of time-ordered residuals, worst channel, ≥ 1.
+
+    ρ_k is the lag-k autocorrelation; for independent frames the factor is ~1, for residuals that follow the
+    pose (a systematic error) it approaches the number of frames per sweep: their CIs widen accordingly.
+    """
+    e = np.asarray(whitened_residuals, float)
+    if e.ndim == 1:
+        e = e[:, None]
+    n = e.shape[0]
+    lags = min(max_lag, n // 4)
+    if lags < 1:
+        return 1.0
+    worst = 1.0
+    for c in range(e.shape[1]):
+        x = e[:, c] - np.mean(e[:, c])
+        denom = float(x @ x)
+        if denom <= 0:
+            continue
+        rho = np.array([x[:-k] @ x[k:] for k in range(1, lags + 1)]) / denom
+        w = 1.0 - np.arange(1, lags + 1) / (lags + 1)
+        worst = max(worst, 1.0 + 2.0 * float(np.sum(w * rho)))
+    return worst
+
+
 def _names():
-    return DESIGN_VARIABLES + SLIDER_VARIABLES + BACKLASH_VARIABLES
+    return DESIGN_VARIABLES + SLIDER_VARIABLES + TIMING_VARIABLES + BACKLASH_VARIABLES
 
 
 def identify(df: pd.DataFrame, design: Design, geometry, engaged: dict[int, np.ndarray],
@@ -102,13 +133,13 @@ def identify(df: pd.DataFrame, design: Design, geometry, engaged: dict[int, np.n
     if unknown:
         raise ConfigError(f"identify: unknown variable(s) {', '.join(sorted(unknown))}; expected {', '.join(names)}")
     nominal = {**dict(zip(DESIGN_VARIABLES, design.variables())),
-               **{k: getattr(geometry, k) for k in SLIDER_VARIABLES},
+               **{k: getattr(geometry, k) for k in SLIDER_VARIABLES}, "latency_s": 0.0,
                **{f"b{j}_deg": max(float((backlash_start_deg or {}).get(j) or 0.0), 0.0) for j in (1, 2, 3)}}
     # Channels: θ1 needs the stroke (telemetry); without it the slider-crank and b1 are not fitted.
     has_stroke = np.isfinite(df["stroke_mm"].to_numpy()).sum() >= 3
     channels = (1, 2, 3) if has_stroke else (2, 3)
     if not has_stroke:
-        fit = tuple(k for k in fit if k not in SLIDER_VARIABLES + ("b1_deg",))
+        fit = tuple(k for k in fit if k not in SLIDER_VARIABLES + TIMING_VARIABLES + ("b1_deg",))
     scale = np.array([tol.get(k, 1.0) for k in fit])
     has_prior = np.array([k not in BACKLASH_VARIABLES for k in fit])
     p0 = np.array([nominal[k] for k in fit])
@@ -128,6 +159,7 @@ def identify(df: pd.DataFrame, design: Design, geometry, engaged: dict[int, np.n
     th2m = np.radians(df["theta2_deg"].to_numpy()[r])
     th3m = np.radians(df["theta3_deg"].to_numpy()[r])
     stroke = df["stroke_mm"].to_numpy()[r]
+    velocity = df["stroke_velocity_mm_s"].to_numpy()[r] if "stroke_velocity_mm_s" in df else np.zeros(r.size)
     sgn = df["direction"].to_numpy().astype(float)[r]
     frames_used = {"frames": int(r.size), "channels": [f"theta{j}" for j in channels]}
     if r.size < 2 * len(fit):
@@ -153,7 +185,8 @@ def identify(df: pd.DataFrame, design: Design, geometry, engaged: dict[int, np.n
             return None
         cols = []
         if has_stroke:
-            pred = theta1_from_stroke(sc, stroke) - sgn * math.radians(values["b1_deg"]) / 2
+            pred = theta1_from_stroke(sc, stroke - velocity * values["latency_s"]) \
+                - sgn * math.radians(values["b1_deg"]) / 2
             cols.append(th1m - pred)
         pred = theta2_from_theta1(d, th1m) - sgn * math.radians(values["b2_deg"]) / 2
         cols.append(th2m - pred)
@@ -162,6 +195,7 @@ def identify(df: pd.DataFrame, design: Design, geometry, engaged: dict[int, np.n
         return np.degrees(np.column_stack(cols))
 
     whiten = np.eye(len(channels)) / 0.1   # inverse Cholesky factor of the per-frame residual covariance
+    inflation = [1.0]                      # variance inflation for correlated frames (residual_inflation)
 
     def whitened(z):
         p = p0 + z * scale
@@ -169,17 +203,16 @@ def identify(df: pd.DataFrame, design: Design, geometry, engaged: dict[int, np.n
         if res is None:
             data = np.full(r.size * len(channels), UNASSEMBLED_RESIDUAL)
         else:
-            data = np.nan_to_num(res @ whiten.T, nan=UNASSEMBLED_RESIDUAL).ravel()
+            data = np.nan_to_num(res @ whiten.T, nan=UNASSEMBLED_RESIDUAL).ravel() / math.sqrt(inflation[0])
         prior = ((p - prior_centre) / scale)[has_prior]
         return np.concatenate([data, prior])
 
-    lower = np.where(has_prior, -np.inf, -p0 / scale)   # backlash ≥ 0
     z = np.zeros(len(fit))
     res = None
     nfev = 0
     cov_res = None
     for _ in range(4):   # refit with the residual covariance (the "residual variance") until it settles
-        res = least_squares(whitened, z, bounds=(lower, np.full(len(fit), np.inf)), x_scale=1.0, method="trf")
+        res = least_squares(whitened, z, method="lm", **LSQ_TOL)
         nfev += res.nfev
         z = res.x
         resid = channel_residuals(p0 + z * scale)
@@ -192,11 +225,17 @@ def identify(df: pd.DataFrame, design: Design, geometry, engaged: dict[int, np.n
         whiten = np.linalg.inv(np.linalg.cholesky(cov_res))
         if settled:
             break
-    res = least_squares(whitened, z, bounds=(lower, np.full(len(fit), np.inf)), x_scale=1.0, method="trf")
+    res = least_squares(whitened, z, method="lm", **LSQ_TOL)
     nfev += res.nfev
+    n_data = res.fun.size - int(has_prior.sum())
+    # Frames are not independent when the residuals are smooth in time (pose-dependent vision or calibration
+    # error, unmodelled timing): the data then weigh less than their count. Inflate by the autocorrelation.
+    inflation[0] = residual_inflation(res.fun[:n_data].reshape(r.size, len(channels)))
+    if inflation[0] > 1.0:
+        res = least_squares(whitened, res.x, method="lm", **LSQ_TOL)
+        nfev += res.nfev
     p = p0 + res.x * scale
     J = res.jac
-    n_data = J.shape[0] - int(has_prior.sum())
     jd = J[:n_data]
     try:
         cov_z = np.linalg.inv(J.T @ J)
@@ -220,6 +259,7 @@ def identify(df: pd.DataFrame, design: Design, geometry, engaged: dict[int, np.n
     sigma = np.sqrt(np.diag(cov_res)) if cov_res is not None else np.full(len(channels), np.nan)
     corr = (cov_res / np.outer(sigma, sigma)).round(3).tolist() if cov_res is not None else None
     frames_used["residual_correlation"] = corr
+    frames_used["variance_inflation"] = float(inflation[0])
     return Identification(bool(res.success), str(res.message), variables, d, sc,
                           {f"theta{j}": float(v) for j, v in zip(channels, sigma)}, svals, frames_used,
                           float(res.cost), int(nfev))

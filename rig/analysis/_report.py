@@ -1,0 +1,334 @@
+"""`rig analyze --report DIR`: PNG plots, one self-contained HTML page, the per-frame CSV and a Rerun replay.
+
+Files: ``report.html`` (plots embedded as base64, readable offline), ``fig10_theta_vs_theta1.png``,
+``errors_vs_theta1.png``, ``backlash.png``, ``time_series.png`` (+ ``truth_errors.png`` on sim datasets),
+``frames.csv`` (RESULT_COLUMNS of rig.analysis._analyze), ``summary.json`` (the --json object) and ``replay.rrd``.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from rig.analysis._analyze import RESULT_COLUMNS, Analysis, jsonable
+from rig.model import forward
+
+EXT_COLOR, RET_COLOR, MODEL_COLOR, FIT_COLOR = "#1f77b4", "#d62728", "#222222", "#2ca02c"
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _split(f):
+    d = f["direction"].to_numpy()
+    return (("extension", d > 0, EXT_COLOR), ("retraction", d < 0, RET_COLOR))
+
+
+def _model_curves(a: Analysis):
+    """Nominal and identified θ2, θ3 over the measured θ1 range (degrees)."""
+    th1 = a.frames["theta1_deg"].to_numpy()
+    th1 = th1[np.isfinite(th1)]
+    if th1.size == 0:
+        return None
+    grid = np.radians(np.linspace(th1.min(), th1.max(), 200))
+    out = {"theta1": np.degrees(grid)}
+    for label, design in (("nominal", a.design),
+                          ("identified", a.identification.design if a.identification else None)):
+        if design is not None:
+            pose = forward(design, grid, check=False)
+            out[label] = (np.degrees(pose.theta2), np.degrees(pose.theta3))
+    return out
+
+
+def plot_fig10(a: Analysis, path: Path) -> Path:
+    """θ2 and θ3 against the measured θ1: measured (per direction), nominal model, identified as-built model."""
+    plt = _plt()
+    f = a.frames
+    fig, ax = plt.subplots(figsize=(7.5, 5))
+    for name, m, color in _split(f):
+        ax.plot(f["theta1_deg"][m], f["theta2_deg"][m], ".", ms=2, color=color, label=f"θ2 measured, {name}")
+        ax.plot(f["theta1_deg"][m], f["theta3_deg"][m], "x", ms=2, color=color, label=f"θ3 measured, {name}")
+    curves = _model_curves(a)
+    if curves:
+        for label, style, color in (("nominal", "-", MODEL_COLOR), ("identified", "--", FIT_COLOR)):
+            if label in curves:
+                ax.plot(curves["theta1"], curves[label][0], style, color=color, lw=1.2, label=f"model θ2 ({label})")
+                ax.plot(curves["theta1"], curves[label][1], style, color=color, lw=1.2, alpha=0.7,
+                        label=f"model θ3 ({label})")
+    ax.set_xlabel("θ1 measured (deg)")
+    ax.set_ylabel("joint angle (deg)")
+    ax.set_title("Measured vs model (paper Fig. 10)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_errors(a: Analysis, path: Path) -> Path:
+    plt = _plt()
+    f = a.frames
+    fig, axes = plt.subplots(2, 2, figsize=(9, 5.5), sharex=True)
+    for row, j in enumerate((2, 3)):
+        for name, m, color in _split(f):
+            axes[row, 0].plot(f["theta1_deg"][m], f[f"err{j}_deg"][m], ".", ms=2, color=color, label=name)
+            axes[row, 1].plot(f["theta1_deg"][m], f[f"pct{j}"][m], ".", ms=2, color=color, label=name)
+        axes[row, 0].set_ylabel(f"θ{j} − model (deg)")
+        axes[row, 1].set_ylabel(f"θ{j} error (%)")
+        axes[row, 1].axhline(10, color="k", lw=0.8, ls=":")
+    for ax in axes.ravel():
+        ax.grid(alpha=0.3)
+    axes[1, 0].set_xlabel("θ1 measured (deg)")
+    axes[1, 1].set_xlabel("θ1 measured (deg)")
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle("Per-frame error against the nominal model (dotted: the paper's 10 %)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_backlash(a: Analysis, path: Path) -> Path:
+    """θj − predictor against the predictor per direction: the two bands are b_j apart."""
+    plt = _plt()
+    f = a.frames
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.8))
+    labels = ("θ1 − θ1(stroke)", "θ2 − θ2(θ1)", "θ3 − θ3(θ1, θ2)")
+    for ax, j, label in zip(axes, (1, 2, 3), labels):
+        engaged = f[f"engaged{j}"].to_numpy(bool)
+        for name, m, color in _split(f):
+            ax.plot(f[f"pred{j}_deg"][m & ~engaged], f[f"resid{j}_deg"][m & ~engaged], ".", ms=1.5, color="#bbbbbb")
+            ax.plot(f[f"pred{j}_deg"][m & engaged], f[f"resid{j}_deg"][m & engaged], ".", ms=2, color=color,
+                    label=name)
+        b = a.backlash[f"theta{j}"]
+        gap = "n/a" if b["gap"] is None else f"{b['gap']:.3f}° ± {b['ci95'] or 0:.3f}"
+        ax.set_title(f"joint {j}: backlash {gap}", fontsize=9)
+        ax.set_xlabel(f"predicted θ{j} (deg)")
+        ax.set_ylabel(f"{label} (deg)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle("Backlash: residual against the kinematic predictor (grey: play being taken up, not used)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_time_series(a: Analysis, path: Path) -> Path:
+    plt = _plt()
+    f = a.frames
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
+    for j, color in zip((1, 2, 3), ("#1f77b4", "#ff7f0e", "#2ca02c")):
+        ax1.plot(f["t_s"], f[f"theta{j}_deg"], color=color, lw=0.8, label=f"θ{j} measured")
+        ax1.plot(f["t_s"], f[f"theta{j}_model_deg"], color=color, lw=0.8, ls="--", label=f"θ{j} model")
+    ax1.set_ylabel("deg")
+    ax1.legend(fontsize=7, ncol=3)
+    ax2.plot(f["t_s"], f["stroke_mm"], color="k", lw=0.8, label="stroke (telemetry)")
+    if np.isfinite(f["stroke_cmd_mm"]).any():
+        ax2.plot(f["t_s"], f["stroke_cmd_mm"], color="grey", lw=0.8, ls=":", label="stroke commanded")
+    ax2.set_ylabel("mm")
+    ax2.set_xlabel("t (s)")
+    ax2.legend(fontsize=7)
+    for ax in (ax1, ax2):
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_truth(a: Analysis, path: Path) -> Path:
+    plt = _plt()
+    f = a.frames
+    fig, ax = plt.subplots(figsize=(6.5, 3.5))
+    for j in (1, 2, 3):
+        d = (f[f"theta{j}_deg"] - f[f"truth_theta{j}_deg"]).to_numpy()
+        d = d[np.isfinite(d)]
+        if d.size:
+            ax.hist(d, bins=60, histtype="step", label=f"θ{j}: rms {np.sqrt(np.mean(d**2)):.3f}°")
+    ax.set_xlabel("measured − truth (deg)")
+    ax.set_ylabel("frames")
+    ax.set_title("Software's own error (simulated truth)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# -- HTML ------------------------------------------------------------------------------------------------------
+def _fmt(v, digits=3):
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "–"
+    if isinstance(v, float):
+        return f"{v:.{digits}f}"
+    return html.escape(str(v))
+
+
+def _table(header, rows) -> str:
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
+    body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in row) + "</tr>" for row in rows)
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def _img(path: Path, alt: str) -> str:
+    data = base64.b64encode(path.read_bytes()).decode("ascii")
+    return f'<figure><img alt="{html.escape(alt)}" src="data:image/png;base64,{data}"><figcaption>{html.escape(alt)}' \
+           f"</figcaption></figure>"
+
+
+def render_html(a: Analysis, images: list[tuple[Path, str]]) -> str:
+    s = a.summary()
+    parts = [f"<h1>rig analysis: {html.escape(Path(a.source).name)}</h1>",
+             f"<p>Dataset <code>{html.escape(a.source)}</code>, status <b>{html.escape(a.status)}</b>, "
+             f"{s['frames']} frames, {s['valid_frames']} with all three angles. Design <code>"
+             f"{html.escape(a.design.name)}</code>.</p>"]
+    verdict = []
+    for j in (2, 3):
+        p = s[f"theta{j}"]["max_error_percent"]
+        if p is not None:
+            verdict.append(f"θ{j} max error {p:.1f} % ({'within' if p < 10 else 'beyond'} the paper's 10 %)")
+    if verdict:
+        parts.append("<p class='verdict'>" + "; ".join(verdict) + ".</p>")
+    rows = []
+    for j in (1, 2, 3):
+        for split in ("all", "extension", "retraction"):
+            st = s[f"theta{j}"] if split == "all" else s[f"theta{j}"][split]
+            rows.append([f"θ{j}", split, st["frames"], _fmt(st["rms_error_deg"]), _fmt(st["max_abs_error_deg"]),
+                         _fmt(st["max_error_percent"], 2)])
+    parts += ["<h2>Measured vs model</h2>",
+              f"<p>{html.escape(s['percent_error_definition'])}.</p>",
+              _table(["joint", "frames", "n", "RMS (deg)", "max |err| (deg)", "max % error"], rows)]
+    rows = []
+    for j in (1, 2, 3):
+        h, b = s["hysteresis"][f"theta{j}"], s["backlash"][f"theta{j}"]
+        fit = (s["identification"] or {}).get("variables", {}).get(f"b{j}_deg")
+        truth = ((s["truth_check"] or {}).get("backlash") or {}).get(f"theta{j}", {}).get("truth")
+        rows.append([f"θ{j}", _fmt(h["gap"]), f"{_fmt(b['gap'])} ± {_fmt(b['ci95'])}",
+                     f"{_fmt(fit['value'])} ± {_fmt(1.96 * fit['std'])}" if fit else "–", _fmt(truth)])
+    parts += ["<h2>Hysteresis and backlash</h2>",
+              "<p>Hysteresis: gap between the retraction and extension curves of θ1 vs stroke, θ2 and θ3 vs "
+              "measured θ1. Backlash: gap of θj against its kinematic predictor (binned medians, frames past the play "
+              "take-up), and the width fitted jointly with the as-built design. ± is the 95 % interval.</p>",
+              _table(["joint", "hysteresis (deg)", "backlash, binned (deg)", "backlash, fitted (deg)", "truth (deg)"],
+                     rows)]
+    ident = s["identification"]
+    if ident:
+        tv = (s["truth_check"] or {}).get("variables", {})
+        rows = []
+        for k, v in ident["variables"].items():
+            t = tv.get(k, {})
+            rows.append([k, _fmt(v["nominal"]), _fmt(v["value"]), _fmt(v["deviation"]),
+                         f"[{_fmt(v['ci95'][0])}, {_fmt(v['ci95'][1])}]", _fmt(v["data_share"], 2),
+                         "yes" if v["identified"] else "prior", _fmt(t.get("truth")),
+                         ("yes" if t.get("within_ci") else "no") if t else "–"])
+        parts += ["<h2>As-built identification</h2>",
+                  f"<p>{html.escape(ident['method'])}. Residual σ per channel: "
+                  + ", ".join(f"{k} {v:.3f}°" for k, v in ident["residual_sigma_deg"].items())
+                  + f"; frames used: {ident['frames_used'].get('frames')}. Data share = 1 − posterior/prior "
+                  "variance; 'prior' rows are not determined by these data and stay near nominal.</p>",
+                  _table(["variable", "nominal", "identified", "deviation", "95 % CI", "data share", "identified",
+                          "truth", "truth in CI"], rows)]
+    if s["truth_errors"]:
+        rows = [[k, v.get("frames"), _fmt(v.get("rms_error_deg", v.get("rms_error_mm"))),
+                 _fmt(v.get("max_abs_error_deg")), _fmt(v.get("mean_error_deg"))] for k, v in s["truth_errors"].items()]
+        parts += ["<h2>Measurement vs simulated truth</h2>",
+                  _table(["quantity", "frames", "RMS", "max |err|", "mean"], rows)]
+    parts.append("<h2>Plots</h2>")
+    parts += [_img(p, alt) for p, alt in images]
+    parts.append("<h2>Skipped / problems</h2>")
+    parts.append("<ul>" + "".join(f"<li>{html.escape(p)}</li>" for p in s["skipped"]) + "</ul>"
+                 if s["skipped"] else "<p>None: every row was usable.</p>")
+    style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}table{border-collapse:collapse;"
+             "margin:1em 0}td,th{border:1px solid #ccc;padding:3px 8px;font-size:13px;text-align:right}"
+             "th{background:#f3f3f3}img{max-width:100%}figure{margin:1em 0}.verdict{font-weight:bold}")
+    return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>rig analysis</title><style>{style}</style>"
+            f"</head><body>{''.join(parts)}</body></html>\n")
+
+
+# -- Rerun replay ----------------------------------------------------------------------------------------------
+def write_replay(a: Analysis, path: Path) -> Path:
+    """Rerun 0.41 recording: measured and model linkage (model plane, mm), angles, errors, stroke, per frame."""
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    f = a.frames
+    rec = rr.RecordingStream("rig_analysis", send_properties=False)
+    bp = rrb.Blueprint(rrb.Horizontal(
+        rrb.Spatial2DView(name="linkage (mm, model frame)", origin="/", contents=["replay/**", "model/**"]),
+        rrb.Vertical(rrb.TimeSeriesView(name="angles (deg)", origin="angles"),
+                     rrb.TimeSeriesView(name="measured − model (deg)", origin="errors"),
+                     rrb.TimeSeriesView(name="actuator (mm)", origin="actuator"))), collapse_panels=True)
+    rec.save(str(path), default_blueprint=bp)
+    frame_nr = f["frame"].to_numpy().astype(np.int64)
+    t_s = f["t_s"].to_numpy(float)
+    indexes = [rr.TimeColumn("frame", sequence=frame_nr), rr.TimeColumn("time", duration=t_s)]
+    series = {f"angles/theta{j}/measured": f[f"theta{j}_deg"] for j in (1, 2, 3)}
+    series.update({f"angles/theta{j}/model": f[f"theta{j}_model_deg"] for j in (1, 2, 3)})
+    series.update({f"errors/theta{j}": f[f"err{j}_deg"] for j in (1, 2, 3)})
+    series["actuator/stroke"] = f["stroke_mm"]
+    for entity, values in series.items():
+        rec.send_columns(entity, indexes=indexes, columns=rr.Scalars.columns(scalars=values.to_numpy(float)))
+    # Linkage polylines. Measured: J1-J2-J3-TIP from the measured angles; model: the whole linkage (with pivots)
+    # at the measured θ1. Y flipped so flexion points down on screen, as on the camera image.
+    d = a.design
+    th = [np.radians(f[f"theta{j}_deg"].to_numpy(float)) for j in (1, 2, 3)]
+    ok = np.isfinite(th[0]) & np.isfinite(th[1]) & np.isfinite(th[2])
+    flip = np.array([1.0, -1.0])
+    if ok.any():
+        e = lambda a_: np.stack([np.cos(a_), np.sin(a_)], axis=-1)  # noqa: E731
+        j2 = d.l1 * e(th[0][ok])
+        j3 = j2 + d.l2 * e(th[1][ok])
+        tip = j3 + d.l3 * e(th[2][ok])
+        strips = [[(0.0, 0.0), tuple(a2 * flip), tuple(a3 * flip), tuple(a4 * flip)] for a2, a3, a4 in zip(j2, j3, tip)]
+        idx = [rr.TimeColumn("frame", sequence=frame_nr[ok]), rr.TimeColumn("time", duration=t_s[ok])]
+        rec.send_columns("replay/measured_linkage", indexes=idx,
+                         columns=rr.LineStrips2D.columns(strips=strips))
+        pose = forward(d, th[0][ok], check=False)
+        p = {k: v * flip for k, v in pose.points.items()}
+        model = [[[tuple(p["J1"][i]), tuple(p["J2"][i]), tuple(p["J3"][i]), tuple(p["TIP"][i])],
+                  [tuple(p["C1A"][i]), tuple(p["C1B"][i])], [tuple(p["C2A"][i]), tuple(p["C2B"][i])]]
+                 for i in range(len(j2))]
+        good = [all(np.isfinite(np.asarray(pt)).all() for strip in m for pt in strip) for m in model]
+        if any(good):
+            sel = np.flatnonzero(good)
+            idx = [rr.TimeColumn("frame", sequence=frame_nr[ok][sel]), rr.TimeColumn("time", duration=t_s[ok][sel])]
+            rec.send_columns("model/linkage", indexes=idx,
+                             columns=rr.LineStrips2D.columns(strips=[st for i in sel for st in model[i]]).partition([3] * len(sel)))
+    rec.log("replay/summary", rr.TextDocument(json.dumps(jsonable(a.summary()), indent=1)), static=True)
+    rec.flush()
+    rec.disconnect()
+    return path
+
+
+def write_report(a: Analysis, out_dir: str | Path, *, replay: bool = True) -> dict:
+    """Write every report file into ``out_dir`` (created); returns {name: path}."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    images = [(plot_fig10(a, out / "fig10_theta_vs_theta1.png"), "θ2, θ3 against θ1: measured and model"),
+              (plot_errors(a, out / "errors_vs_theta1.png"), "error against the model over θ1"),
+              (plot_backlash(a, out / "backlash.png"), "backlash: residual against the kinematic predictor"),
+              (plot_time_series(a, out / "time_series.png"), "angles and stroke over time")]
+    if a.truth_errors:
+        images.append((plot_truth(a, out / "truth_errors.png"), "measured − simulated truth"))
+    files = {p.name: str(p) for p, _ in images}
+    cols = [c for c in RESULT_COLUMNS if c in a.frames.columns]
+    a.frames[cols].to_csv(out / "frames.csv", index=False, float_format="%.6g")
+    files["frames.csv"] = str(out / "frames.csv")
+    (out / "summary.json").write_text(json.dumps(jsonable(a.summary()), indent=1) + "\n")
+    files["summary.json"] = str(out / "summary.json")
+    (out / "report.html").write_text(render_html(a, images), encoding="utf-8")
+    files["report.html"] = str(out / "report.html")
+    if replay:
+        files["replay.rrd"] = str(write_replay(a, out / "replay.rrd"))
+    return files
