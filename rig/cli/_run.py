@@ -113,8 +113,6 @@ def run_cmd(
     cfg = load_config(config)
     dur = duration if duration is not None else float(cfg["profile"]["duration_s"])
     bar = _Progress(dur, enabled=progress and sys.stderr.isatty())
-    if progress and not sys.stderr.isatty():
-        log(f"rig run: {'simulated' if sim else 'real'} rig, {dur:g} s{' (fast)' if fast else ''} ...")
     try:
         result = run_experiment(cfg, sim=sim, fast=fast, port=port if not sim else None, camera_spec=camera,
                                 calibration_path=str(calibration) if calibration else None, out_dir=out,

@@ -59,6 +59,7 @@ class OpenCVCamera(CameraSource):
     def __init__(self, spec: int | str, clock, *, width: int | None = None, height: int | None = None,
                  fps: float | None = None) -> None:
         import cv2
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)   # our one-line errors say it better
         self.clock = clock
         self.live = isinstance(spec, int)
         self.source = f"opencv://{spec}" if self.live else f"file://{spec}"
@@ -126,10 +127,13 @@ class ImageFolderCamera(CameraSource):
 
 
 def open_camera(spec: str | int, clock, **kw) -> CameraSource:
-    """A camera source from a CLI/config spec: device index, video file, printf pattern or glob."""
+    """A camera source from a CLI/config spec: device index, video file, printf pattern or glob.
+
+    ``width``/``height``/``fps`` (keywords) apply to devices only."""
     if isinstance(spec, int) or (isinstance(spec, str) and spec.strip().isdigit()):
         return OpenCVCamera(int(spec), clock, **kw)
     spec = str(spec)
     if any(ch in spec for ch in "*?["):
         return ImageFolderCamera(spec, clock)
+    kw = {}
     return OpenCVCamera(spec, clock, **kw)

@@ -84,14 +84,18 @@ def build_real_rig(cfg: dict, clock, *, port: str, camera_spec: str | None, cali
         raise CalibrationError("a real run needs a calibration: give --calibration FILE (see `rig calibrate`)")
     calibration = load_calibration(path)
     c = cfg["camera"]
-    camera = open_camera(camera_spec if camera_spec is not None else c["spec"], clock,
-                         width=c["width"], height=c["height"], fps=c["fps"]) \
-        if not any(ch in str(camera_spec or c["spec"]) for ch in "*?[") else open_camera(camera_spec or c["spec"], clock)
+    spec = camera_spec if camera_spec is not None else c["spec"]
+    actuator = open_actuator(port, clock=clock)          # opens the port only: nothing moves before the checks
+    try:
+        camera = open_camera(spec, clock, width=c["width"], height=c["height"], fps=c["fps"])
+    except Exception:
+        actuator.close()
+        raise
     try:
         _check_calibration(calibration, camera.image_size, str(path))
-        actuator = open_actuator(port, clock=clock)
     except Exception:
         camera.close()
+        actuator.close()
         raise
     sources = {"actuator": actuator.source, "camera": camera.source, "clock": clock.source}
     return actuator, camera, calibration, None, sources

@@ -152,9 +152,7 @@ class Runner:
         try:
             self._event("start", f"sources {self.sources}")
             self._connect()
-            self._loop(plan)
-            if self.duration_reached:
-                reason = f"duration {self.duration_s:g} s reached"
+            reason = self._loop(plan)
         except _Stop as stop:
             status, reason = stop.status, stop.reason
         except DatasetError as exc:
@@ -186,24 +184,23 @@ class Runner:
         act.set_limits(a["min_mm"], a["max_mm"], a["max_speed_mm_s"])
         self._event("device", f"connected {getattr(act, 'source', '')} firmware {getattr(info, 'firmware', '?')}")
 
-    def _loop(self, plan) -> None:
+    def _loop(self, plan) -> str:
+        """Run the plan; returns why it ended normally (raises _Stop otherwise)."""
         steps = iter(plan)
         step, step_t0 = None, 0.0
         capture_interval, next_capture = 0.0, -math.inf
         phase, cycle, cmd_mm = "home", 0, math.nan
-        self.duration_reached = False
         while True:
             if self._stop_request:
                 raise _Stop("aborted", self._stop_request)
             now = self.clock.now()
             if self.duration_s is not None and now - self.t0 >= self.duration_s:
-                self.duration_reached = True
-                return
+                return f"duration {self.duration_s:g} s reached"
             # advance the plan until a step is running
             while step is None or self._step_done(step, now - step_t0):
                 step = next(steps, None)
                 if step is None:
-                    return
+                    return "profile finished"
                 step_t0 = now
                 phase, cycle = step.phase, step.cycle
                 if isinstance(step, Capture):
@@ -220,7 +217,7 @@ class Runner:
                 if getattr(self.camera, "live", True):
                     raise _Stop("failed", f"camera {getattr(self.camera, 'source', '')} delivered no frame")
                 self._event("device", "camera stream ended")
-                return
+                return "camera stream ended (replayed frames all read)"
             self.dropped += frame.dropped
             if frame.dropped:
                 self._event("warning", f"{frame.dropped} camera frame(s) dropped before frame {frame.index}")
