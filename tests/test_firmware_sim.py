@@ -218,6 +218,20 @@ def test_bad_commands_get_status_codes_and_garbage_does_not_stop_the_parser(harn
         link.close()
 
 
+def test_a_burst_larger_than_the_uart_fifo_is_received_whole_and_every_frame_acknowledged(harness):
+    _, pty = harness
+    link = Link(pty)
+    try:
+        burst = b"".join(encode_frame(CMD_HEARTBEAT, seq) for seq in range(40))  # 240 bytes > 64-byte FIFO
+        link.port.write(burst)
+        link.pump(1.5, heartbeat=False)
+        acked = {f[2][0] for f in link.frames if f[0] == MSG_ACK and f[2][1] == CMD_HEARTBEAT}
+        assert acked == set(range(40)), f"missing ACKs for {sorted(set(range(40)) - acked)}"
+        assert link.reader.bad == 0
+    finally:
+        link.close()
+
+
 def test_an_obstacle_stalls_the_actuator_and_the_firmware_turns_the_motor_off():
     with running_harness("--start-mm", "5", "--stall-at", "12") as (_, pty):
         link = Link(pty)
