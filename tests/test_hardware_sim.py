@@ -109,7 +109,7 @@ def test_out_of_range_commands_that_slip_past_the_host_are_refused_by_the_firmwa
     act, _ = connected()
     with pytest.raises(OutOfRangeError, match="OUT_OF_RANGE"):
         act._command(Command.MOVE, 60_000, 5_000)
-    with pytest.raises(OutOfRangeError, match="OUT_OF_RANGE"):
+    with pytest.raises(OutOfRangeError, match="INVALID_ARG"):
         act._command(Command.SET_WATCHDOG, 20)
     with pytest.raises(OutOfRangeError, match="INVALID_ARG"):
         act._command(Command.SET_LIMITS, 20_000, 10_000, 5_000)
@@ -391,3 +391,16 @@ def test_under_any_mix_of_link_faults_only_sent_telemetry_is_accepted_and_the_dr
     assert all((round(t.t_device_s * 1000), round(t.position_mm * 1000)) in sent for t in accepted)
     tel = act.status()                       # re-checks whatever happened, then answers
     assert act.link_problem is None and (round(tel.t_device_s * 1000), round(tel.position_mm * 1000)) in sent
+
+
+def test_stop_brakes_at_the_ramp_acceleration_and_holds():
+    act, clock = connected()
+    act.start_move(40.0, 10.0)
+    run_for(act, clock, 1.0)
+    at_stop = act.status().position_mm
+    act.stop()
+    run_for(act, clock, 1.0)
+    tel = act.status()
+    brake_mm = 10.0 ** 2 / (2 * fm.ACCEL_UM_S2 / 1000)      # v^2 / 2a
+    assert tel.state is State.HOLDING and at_stop < tel.position_mm <= at_stop + brake_mm + 0.4
+    assert abs(tel.position_mm - tel.target_mm) <= 0.1

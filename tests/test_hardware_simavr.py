@@ -158,3 +158,16 @@ def test_rig_firmware_sim_prints_the_pty_first_and_stops_the_harness_on_ctrl_c(b
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=20)
     assert proc.returncode == 0 and "stopping the simavr harness" in err and "Traceback" not in err
+
+
+def test_stop_mid_move_holds_close_to_where_it_was(harness):
+    _, pty = harness
+    with connected(pty) as act:
+        act.start_move(30.0, 10.0)
+        time.sleep(0.8)
+        at_stop = act.status().position_mm
+        act.stop()
+        time.sleep(0.8)
+        tel = act.status()
+        assert tel.state is State.HOLDING and at_stop - 0.1 < tel.position_mm < at_stop + 1.5
+        assert abs(tel.position_mm - tel.target_mm) <= 0.1

@@ -35,7 +35,8 @@ CONTROL_DT_S = 0.001
 DEDUP_DEPTH = 8               # commands remembered for retry detection (firmware protocol.h)
 ACCEL_UM_S2 = 50_000         # setpoint acceleration of the trapezoidal profile
 FEEDFORWARD_PER_UM_S = 255 / 20_000   # output per um/s of setpoint speed (full drive ~ 20 mm/s)
-REACHED_UM = 50              # |position - target| that counts as reached once the ramp is done
+REACHED_UM = 50              # |position - target| that counts as reached once the ramp is done ...
+REACHED_HOLD_S = 0.030       # ... held this long
 STALL_WINDOW_S = 0.3
 STALL_OUTPUT = 250           # |output| at or above this counts as saturated
 STALL_UM = 300               # saturated output with less motion than this over the window is a stall
@@ -128,6 +129,7 @@ class FirmwareModel:
         self._integral = 0.0
         self._prev_err = 0.0
         self._sp_speed_um_s = 0.0
+        self._inpos_s = 0.0
         self._stall_t: float | None = None
         self._stall_ref_um = 0.0
         self._send_event(Event.BOOT)
@@ -209,9 +211,13 @@ class FirmwareModel:
             self._start_motion(self.min_um, min(HOMING_SPEED_UM_S, self.max_speed_um_s), State.HOMING)
         elif cmd == Command.STOP:
             if self.state in (State.MOVING, State.HOMING, State.HOLDING):
-                self.target_um = self.setpoint_um = self.position_um
-                self._sp_speed_um_s = 0.0
-                self.state = State.HOLDING
+                # Decelerate at the ramp acceleration and hold where the setpoint comes to rest.
+                v = self._sp_speed_um_s
+                stop_um = self.setpoint_um + math.copysign(v * v / (2.0 * ACCEL_UM_S2), v)
+                self.target_um = int(round(min(max(stop_um, self.min_um), self.max_um)))
+                self._inpos_s = 0.0
+                if self.state == State.HOMING:
+                    self.state = State.MOVING
         elif cmd == Command.ESTOP:
             self._motor_off(State.ESTOP, Fault.ESTOP, Event.ESTOP)
         elif cmd == Command.CLEAR_FAULT:
@@ -232,15 +238,16 @@ class FirmwareModel:
             if not all(math.isfinite(g) and g >= 0 for g in gains):
                 return Status.INVALID_ARG
             self.kp, self.ki, self.kd = gains
+            self._integral = 0.0
         elif cmd == Command.SET_WATCHDOG:
             (ms,) = struct.unpack("<H", payload)
             if not 50 <= ms <= 5000:
-                return Status.OUT_OF_RANGE
+                return Status.INVALID_ARG
             self.watchdog_s = ms / 1000.0
         elif cmd == Command.SET_TELEMETRY:
             (ms,) = struct.unpack("<H", payload)
             if not 10 <= ms <= 1000:
-                return Status.OUT_OF_RANGE
+                return Status.INVALID_ARG
             self.telemetry_s = ms / 1000.0
         return Status.OK
 
@@ -252,13 +259,15 @@ class FirmwareModel:
             self._sp_speed_um_s = 0.0
         self.setpoint_um = min(max(self.setpoint_um, self.min_um), self.max_um)
         self.target_um, self.speed_um_s, self.state = target_um, speed_um_s, state
+        self._inpos_s = 0.0
         self._stall_t = None
 
-    def _motor_off(self, state: State, fault: Fault, event: Event) -> None:
+    def _motor_off(self, state: State, fault: Fault, event: Event | None) -> None:
         self.output = 0
         self.state = state
         self.faults |= fault
-        self._send_event(event)
+        if event is not None:
+            self._send_event(event)
 
     # --- time ------------------------------------------------------------------------------------------------
     def advance_to(self, t_s: float, host_bytes_at=None) -> None:
@@ -277,11 +286,12 @@ class FirmwareModel:
         self.adc, self.position_um = self.plant.read_adc_um()
         pos = self.position_um
         state = self.state
-        if state in (State.MOVING, State.HOMING, State.HOLDING):
+        if not 5 <= self.adc <= 1018:                      # wiper open or shorted: in any state, no event
+            if not self.faults & Fault.SENSOR:
+                self._motor_off(State.FAULT, Fault.SENSOR, None)
+        elif state in (State.MOVING, State.HOMING, State.HOLDING):
             if self.t_s - self._last_host_s > self.watchdog_s:
                 self._motor_off(State.FAULT, Fault.WATCHDOG, Event.WATCHDOG)
-            elif not 5 <= self.adc <= 1018:
-                self._motor_off(State.FAULT, Fault.SENSOR, Event.LIMIT)
             elif pos < self.min_um - LIMIT_MARGIN_UM or pos > self.max_um + LIMIT_MARGIN_UM:
                 self._motor_off(State.FAULT, Fault.LIMIT, Event.LIMIT)
             else:
@@ -318,9 +328,11 @@ class FirmwareModel:
             self._integral += err * dt
         out = int(max(-255, min(255, round(ff + self.kp * err + self.ki * self._integral + self.kd * deriv))))
         self.output = out
-        if self.state != State.HOLDING and self.setpoint_um == self.target_um and abs(pos - self.target_um) <= REACHED_UM:
-            self.state = State.HOLDING
-            self._send_event(Event.REACHED)
+        if self.state != State.HOLDING and self.setpoint_um == self.target_um:
+            self._inpos_s = self._inpos_s + dt if abs(pos - self.target_um) <= REACHED_UM else 0.0
+            if self._inpos_s >= REACHED_HOLD_S - 1e-9:
+                self.state = State.HOLDING
+                self._send_event(Event.REACHED)
         # Stall: output saturated while the rod moves less than STALL_UM for STALL_WINDOW_S.
         if abs(out) >= STALL_OUTPUT:
             if self._stall_t is None or abs(pos - self._stall_ref_um) >= STALL_UM:
