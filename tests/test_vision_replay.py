@@ -158,3 +158,18 @@ def test_without_calibration_j1_seen_once_anchors_the_chain_through_a_later_occl
     _, _, wrong, dets = _replay(full + hidden, det)
     assert wrong == 0
     assert all(d.missing == ["J3"] for d in dets[4:])
+
+
+def test_a_blob_at_the_right_distance_but_off_every_pose_of_the_model_is_not_named():
+    r = Renderer(CAL, DESIGN, RenderConditions(occlude=["J3", "TIP"]), seed=0)
+    f = r.render_theta1(np.radians(10))
+    j2 = f.points_mm["J2"]
+    bend = f.theta_rad[0] + np.radians(150)          # link 2 folded back 150°: no pose of the linkage does that
+    fake = j2 + DESIGN.l2 * np.array([np.cos(bend), np.sin(bend)])
+    image = f.image.copy()
+    r._draw_disc(image, fake, 3.0, None, (205, 95, 25))
+    assert len(find_blobs(image, MarkerDetector(CAL, DESIGN).config)) == 3
+    d = MarkerDetector(CAL, DESIGN).detect(image)
+    assert sorted(d.markers) == ["J1", "J2"] and d.missing == ["J3", "TIP"]
+    loose = MarkerDetector(CAL, DESIGN, MarkerDetector(CAL, DESIGN).config.replace(path_tol_mm=500.0))
+    assert "J3" in loose.detect(image).markers      # only the model-path gate kept it out

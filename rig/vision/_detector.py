@@ -90,6 +90,7 @@ class MarkerDetector:
         self._plane = _PlaneMapper(calibration) if self._planar else None
         self._offset_cache: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._track: _Track | None = None
+        self._paths: dict[str, np.ndarray] | None = None   # model paths of J2, J3, TIP (plane mm), lazily
         self._unanchored = False                      # last full search found only a partial chain, no calibration
         self._j1_locked: np.ndarray | None = None     # uncalibrated: J1's pseudo-mm position once seen
         self._scale: float | None = None              # uncalibrated: px per (pseudo) mm
@@ -156,14 +157,33 @@ class MarkerDetector:
         if self._track is not None:
             predicted = {n: self._to_plane((p + self._track.vel[n])[None])[0] for n, p in self._track.pos.items()}
             predict_tol = 3 * float(np.max(tol))
+        allowed = self._near_model_paths(pts[keep]) if self._planar else None
         ids = assign(pts[keep], self._lengths, tol, j1_prior=j1_prior, j1_tol=j1_tol, predicted=predicted,
-                     predict_tol=predict_tol, flexion_sign=sign)
+                     predict_tol=predict_tol, flexion_sign=sign, allowed=allowed)
         if not self._planar and j1_prior is None and len(ids) < 4:
             # Without a calibration and before J1 was ever seen in a full chain, a partial chain has no anchor:
             # any pair of blobs at the right distance would do. Report them missing rather than guess.
             self._unanchored = True
             return {}
         return {n: blobs[keep[i]] for n, i in ids.items()}
+
+    def _near_model_paths(self, plane_pts: np.ndarray) -> dict[str, np.ndarray]:
+        """Per marker, which points lie within ``path_tol_mm`` of the path the design's model sweeps for it.
+
+        Backlash and as-built deviations move a marker by a few mm at most; a blob far from every pose the
+        linkage can take is not that marker, whatever its distances to the others.
+        """
+        if self._paths is None:
+            from rig.model._kinematics import assembly_range, forward
+            lo, hi = assembly_range(self.design)
+            pose = forward(self.design, np.radians(np.arange(lo + 1e-6, hi, 0.25)), check=False)
+            self._paths = {n: pose.points[n][np.all(np.isfinite(pose.points[n]), axis=1)] for n in NAMES[1:]}
+        tol = self.config.path_tol_mm
+        out = {}
+        for name, path in self._paths.items():
+            d2 = ((plane_pts[:, None, :] - path[None]) ** 2).sum(axis=2).min(axis=1)
+            out[name] = d2 <= tol * tol
+        return out
 
     def _apparent_diameters(self, plane_pts: np.ndarray) -> np.ndarray:
         """Expected image diameter (px) of a marker disc at each plane point."""

@@ -20,17 +20,19 @@ _RANGE_ONLY_COST = 12.0
 
 def assign(points: np.ndarray, lengths: tuple[float, float, float], tol, *,
            j1_prior: np.ndarray | None, j1_tol: float, predicted: dict[str, np.ndarray] | None = None,
-           predict_tol: float = 0.0, flexion_sign: float | None = 1.0) -> dict[str, int]:
+           predict_tol: float = 0.0, flexion_sign: float | None = 1.0,
+           allowed: dict[str, np.ndarray] | None = None) -> dict[str, int]:
     """Best assignment name → index into ``points`` (N, 2); names left out are missing.
 
     ``tol`` is the link-length tolerance in the units of ``points`` (one number, or one per link); ``flexion_sign`` +1 means relative joint
     angles lie in (-20°, 175°) (model convention, calibrated); None means the image may be mirrored: both senses
     are tried and the cheaper chain wins (each chain bends one way only).
     ``predicted`` (from tracking) adds a cost for straying from each marker's predicted position.
+    ``allowed``: per name, a boolean mask of the points that may take it (e.g. near the model's path of J3).
     """
     # Uncalibrated (mirrored-or-not image, pseudo-mm): no naming across a gap, and no lone markers.
     kw = dict(j1_prior=j1_prior, j1_tol=j1_tol, predicted=predicted, predict_tol=predict_tol,
-              strict=flexion_sign is None)
+              strict=flexion_sign is None, allowed=allowed or {})
     if flexion_sign is None:
         a = _assign(points, lengths, tol, flexion_sign=1.0, **kw)
         b = _assign(points, lengths, tol, flexion_sign=-1.0, **kw)
@@ -45,7 +47,7 @@ def _lone(j: int, ids: dict, j1_anchored: bool) -> bool:
     return not ((j > 0 and NAMES[j - 1] in ids) or (j < 3 and NAMES[j + 1] in ids))
 
 
-def _assign(points, lengths, tol, *, j1_prior, j1_tol, predicted, predict_tol, flexion_sign, strict):
+def _assign(points, lengths, tol, *, j1_prior, j1_tol, predicted, predict_tol, flexion_sign, strict, allowed):
     n = len(points)
     tols = np.broadcast_to(np.asarray(tol, float), (3,))
     best = {"cost": np.inf, "ids": {}}
@@ -72,8 +74,9 @@ def _assign(points, lengths, tol, *, j1_prior, j1_tol, predicted, predict_tol, f
             best["cost"], best["ids"] = cost, dict(ids)
             return
         name = NAMES[k]
+        ok = allowed.get(name)
         for i in range(n):
-            if i in used:
+            if i in used or (ok is not None and not ok[i]):
                 continue
             if k == 0:
                 if j1_prior is not None:
