@@ -165,9 +165,8 @@ def test_board_subcommand_writes_png_with_dpi_and_pdf_at_scale(tmp_path):
     assert step == pytest.approx(20 / 25.4 * 200, rel=0.005)
     pdf = tmp_path / "board.pdf"
     p = rig("calibrate", "board", "--pattern", "charuco", "--size", "7x5", "--square", "30", "--marker", "22",
-            "--out", pdf)
+            "--dpi", "150", "--out", pdf)
     assert pdf.read_bytes()[:5] == b"%PDF-" and "ruler" in p.stdout
-    assert "ruler" in p.stdout
     assert ".png or .pdf" in _one_line_error(rig("calibrate", "board", "--pattern", "chessboard", "--size", "9x6",
                                                  "--square", "20", "--out", tmp_path / "b.svg", check=False))
 

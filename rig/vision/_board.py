@@ -226,8 +226,9 @@ def to_gray(image: np.ndarray) -> np.ndarray:
 class BoardDetector:
     """Finds one board in images; reuse one instance for a folder (the ChArUco detector is built once)."""
 
-    def __init__(self, board: Board, min_charuco_corners: int = 6):
+    def __init__(self, board: Board, min_charuco_corners: int = 6, thorough: bool = True):
         self.board = board
+        self.thorough = thorough          # chessboard: try the slower sector-based detector when the fast one fails
         self.min_charuco_corners = min_charuco_corners
         self._all = board.object_points()
         if board.pattern == "charuco":
@@ -284,11 +285,10 @@ class BoardDetector:
         # detector, which serves as the fallback for hard images (blur, uneven light).
         ok, pts = cv2.findChessboardCorners(gray, size, flags=cv2.CALIB_CB_ADAPTIVE_THRESH
                                             | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK)
+        if not ok and self.thorough:      # ~1 s on a 720p frame without the board: not for live video
+            ok, pts = cv2.findChessboardCornersSB(gray, size, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
         if not ok:
-            ok, pts = cv2.findChessboardCornersSB(gray, size, flags=cv2.CALIB_CB_NORMALIZE_IMAGE
-                                                  | cv2.CALIB_CB_EXHAUSTIVE)
-            if not ok:
-                return None
+            return None
         return _refine_corners(gray, pts.reshape(-1, 2), size)
 
     def _circles(self, gray):

@@ -57,7 +57,7 @@ def collect_views(frames: Iterable[np.ndarray], board: Board, target_views: int 
 
     ``on_status(state, kept_this_frame)`` is called for every frame.
     """
-    detector = BoardDetector(board)
+    detector = BoardDetector(board, thorough=False)     # keep up with the camera
     state = LiveState()
     views: list[View] = []
     if save_dir is not None:
