@@ -88,7 +88,7 @@ class MarkerDetector:
         self._lengths = (self.design.l1, self.design.l2, self.design.l3)
         self._planar = calibration is not None and calibration.plane is not None
         self._plane = _PlaneMapper(calibration) if self._planar else None
-        self._offset_cache: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._offset_cache: dict[tuple[int, int], np.ndarray] = {}
         self._track: _Track | None = None
         self._paths: dict[str, np.ndarray] | None = None   # model paths of J2, J3, TIP (plane mm), lazily
         self._unanchored = False                      # last full search found only a partial chain, no calibration
@@ -217,21 +217,13 @@ class MarkerDetector:
         return found, pts
 
     def _offsets(self, names: list[str], plane_pts: np.ndarray) -> np.ndarray:
-        """Perspective offsets, recomputed only for markers that moved more than 0.5 mm (they vary slowly)."""
-        out = np.empty_like(plane_pts)
-        todo = []
-        for k, (n, p) in enumerate(zip(names, plane_pts)):
-            hit = self._offset_cache.get(n)
-            if hit is not None and np.hypot(*(hit[0] - p)) < 0.5:
-                out[k] = hit[1]
-            else:
-                todo.append(k)
+        """Perspective offsets from a lazily filled 1 mm grid (they vary by < 0.001 px within a cell)."""
+        cells = [(int(np.floor(x)), int(np.floor(y))) for x, y in plane_pts]
+        todo = [c for c in dict.fromkeys(cells) if c not in self._offset_cache]
         if todo:
-            fresh = self._perspective_offsets(plane_pts[todo])
-            for k, off in zip(todo, fresh):
-                out[k] = off
-                self._offset_cache[names[k]] = (plane_pts[k].copy(), off)
-        return out
+            fresh = self._perspective_offsets(np.array(todo, float) + 0.5)
+            self._offset_cache.update(zip(todo, fresh))
+        return np.array([self._offset_cache[c] for c in cells])
 
     def _perspective_offsets(self, plane_pts: np.ndarray) -> np.ndarray:
         """Centroid of each projected disc minus the projection of its centre (px), for discs at ``plane_pts``."""
