@@ -155,12 +155,18 @@ def parse_telemetry(payload: bytes) -> dict:
 
 
 class FrameReader:
-    """Split a serial stream into decoded device frames (type, seq, payload, arrival time)."""
+    """Split a serial stream into decoded device frames (type, seq, payload, arrival time).
+
+    `bad` counts damaged frames after the first good one; a damaged first frame is only the tail of a frame
+    that was on the wire when the port was opened (pyserial flushes input on open), counted in `bad_leading`.
+    """
 
     def __init__(self, port):
         self.port = port
         self.buffer = b""
         self.bad = 0
+        self.bad_leading = 0
+        self.good = 0
 
     def read(self, timeout_s: float) -> list[tuple[int, int, bytes, float]]:
         frames = []
@@ -175,8 +181,12 @@ class FrameReader:
                     continue
                 frame = decode_frame(encoded)
                 if frame is None:
-                    self.bad += 1
+                    if self.good:
+                        self.bad += 1
+                    else:
+                        self.bad_leading += 1
                 else:
+                    self.good += 1
                     frames.append((*frame, now))
             if frames and not chunk:
                 break

@@ -166,14 +166,16 @@ def test_a_silent_host_makes_the_firmware_stop_the_motor_within_its_watchdog_tim
         link.pump(0.5)
         moving = link.telemetry()[-1]
         assert moving["output"] != 0
-        link.send(CMD_HEARTBEAT)  # the last frame the firmware hears
-        last_heard_t_ms = link.wait_for(lambda f: f[0] == MSG_TELEMETRY, 1.0, heartbeat=False)
-        assert last_heard_t_ms is not None
-        t_last = parse_telemetry(last_heard_t_ms[2])["t_ms"]
+        seq = link.send(CMD_HEARTBEAT)  # the last frame the firmware hears
+        ack = link.wait_for(ack_of(seq, CMD_HEARTBEAT), 1.0, heartbeat=False)
+        assert ack is not None
+        # the firmware heard it within the telemetry period after the last telemetry sent before its ACK
+        before_ack = link.frames[: link.frames.index(ack)]
+        t_before = [parse_telemetry(f[2])["t_ms"] for f in before_ack if f[0] == MSG_TELEMETRY][-1]
         wd = link.wait_for(event(EVENT_WATCHDOG), 3.0, heartbeat=False)
         assert wd is not None, f"no WATCHDOG event; telemetry {link.telemetry()[-1]}"
         t_wd = struct.unpack("<I", wd[2][1:5])[0]
-        assert t_wd - t_last <= 500 + 25, f"watchdog after {t_wd - t_last} ms of device time"
+        assert 500 < t_wd - t_before <= 500 + 20 + 5, f"watchdog {t_wd - t_before} ms after the last telemetry"
         link.pump(0.2, heartbeat=False)
         final = link.telemetry()[-1]
         assert final["state"] == STATE_FAULT and final["faults"] & FAULT_WATCHDOG and final["output"] == 0
