@@ -156,23 +156,27 @@ def calibrate_views(board: Board, views: list[View], image_size, *, flags: int =
     return IntrinsicsResult(cal, [v.name for v in views], rejected, per_view_rms, std, coverage, warnings)
 
 
-def _correct_circle_bias(board, views, image_size, flags, K, dist, rvecs, tvecs, rounds: int = 3):
-    """Blob detectors return the centroid of each imaged circle, not the image of its centre; under tilt and
-    distortion these differ by up to a few tenths of a pixel. Predict that offset from the current solution
-    (centroid of the projected circle outline minus the projected centre), remove it, and solve again."""
+def circle_centre_bias(board: Board, object_points, rvec, tvec, K, dist) -> np.ndarray:
+    """Predicted blob-centre error (N, 2) px of each circle: centroid of its projected outline minus the
+    projection of its centre (tilt and distortion make them differ)."""
     r = 0.5 * board.marker_mm
     a = np.linspace(0, 2 * np.pi, 96, endpoint=False)
     ring = np.column_stack([r * np.cos(a), r * np.sin(a), np.zeros_like(a)])
+    obj = np.asarray(object_points, np.float64).reshape(-1, 3)
+    centre, _ = cv2.projectPoints(obj, rvec, tvec, K, dist)
+    outline, _ = cv2.projectPoints((obj[:, None, :] + ring[None]).reshape(-1, 3), rvec, tvec, K, dist)
+    return _polygon_centroids(outline.reshape(len(obj), len(a), 2)) - centre.reshape(-1, 2)
+
+
+def _correct_circle_bias(board, views, image_size, flags, K, dist, rvecs, tvecs, rounds: int = 3):
+    """Blob detectors return the centroid of each imaged circle, not the image of its centre; under tilt and
+    distortion these differ by up to a few tenths of a pixel. Predict that offset from the current solution,
+    remove it from the measurements, and solve again."""
     measured = [v.detection.image_points.copy() for v in views]
     result = None
     for _ in range(rounds):
-        corrected = []
-        for v, meas, rv, tv in zip(views, measured, rvecs, tvecs):
-            obj = v.detection.object_points
-            centre, _ = cv2.projectPoints(obj, rv, tv, K, dist)
-            outline, _ = cv2.projectPoints((obj[:, None, :] + ring[None]).reshape(-1, 3), rv, tv, K, dist)
-            bias = _polygon_centroids(outline.reshape(len(obj), len(a), 2)) - centre.reshape(-1, 2)
-            corrected.append((meas - bias).astype(np.float32))
+        corrected = [(meas - circle_centre_bias(board, v.detection.object_points, rv, tv, K, dist)).astype(np.float32)
+                     for v, meas, rv, tv in zip(views, measured, rvecs, tvecs)]
         result = _solve(views, image_size, flags, corrected)
         _rms, K, dist, rvecs, tvecs, _std, _pv = result
     return result

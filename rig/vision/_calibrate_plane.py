@@ -21,6 +21,7 @@ import numpy as np
 
 from rig.errors import CalibrationError
 from rig.vision._board import Board, BoardDetector
+from rig.vision._calibrate import circle_centre_bias
 from rig.vision._calibration_file import Calibration, PlanePose
 
 WARN_PLANE_RMS_PX = 0.5
@@ -72,6 +73,11 @@ def calibrate_plane(image: np.ndarray, calibration: Calibration, board: Board, o
     if len(det.ids) < 6:
         raise CalibrationError(f"{source}: only {len(det.ids)} board points found; uncover more of the board")
     rvec_b, tvec_b, rms = board_pose(calibration, det.image_points, det.object_points)
+    if board.pattern in ("circles", "acircles") and board.marker_mm:
+        for _ in range(3):          # remove the perspective bias of blob centres (see _calibrate)
+            bias = circle_centre_bias(board, det.object_points, rvec_b, tvec_b, calibration.camera_matrix,
+                                      calibration.dist_coeffs)
+            rvec_b, tvec_b, rms = board_pose(calibration, det.image_points - bias, det.object_points)
     rvec, tvec = plane_from_board(rvec_b, tvec_b, origin_mm, angle_deg, flip_y, height_mm)
     quality = dict(calibration.quality)
     quality["plane"] = {"image": source, "board_points": int(len(det.ids)), "rms_px": rms,
