@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from rig.cli import app
+from rig.cli import app, bench_app
 from rig.cli._common import emit_json, log
 from rig.errors import CalibrationError
 
@@ -243,3 +243,21 @@ def board_cmd(
                f"calibrate with the measured --square")
     if "note" in info:
         typer.echo(f"  note: {info['note']}")
+
+
+@bench_app.command("calibrate")
+def bench_calibrate(
+    views: int = typer.Option(12, "--views", help="views per pattern"),
+    json_out: bool = typer.Option(False, "--json", help="one JSON object on stdout"),
+) -> None:
+    """Detection + calibration time against plain OpenCV on the same renders (ratio), and accuracy."""
+    from rig.vision._calibrate_bench import run
+    result = run(views)
+    if json_out:
+        emit_json(result)
+        return
+    for name, r in result["patterns"].items():
+        e, c = r["ours_error"], r["opencv_error"]
+        typer.echo(f"{name:10s} ours {r['ours_s']:.2f} s / opencv {r['opencv_s']:.2f} s = x{r['time_ratio']:.2f}; "
+                   f"rms {r['ours_rms_px']:.3f} vs {r['opencv_rms_px']:.3f} px; fx err {e['fx_pct']:+.3f}% vs "
+                   f"{c['fx_pct']:+.3f}%, cx {e['cx_px']:+.2f} vs {c['cx_px']:+.2f} px")
