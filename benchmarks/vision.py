@@ -15,7 +15,7 @@ import time
 import numpy as np
 
 
-def run_vision_benchmark(frames: int = 120, repeats: int = 3, seed: int = 0) -> dict:
+def run_vision_benchmark(frames: int = 120, repeats: int = 5, seed: int = 0) -> dict:
     import cv2
 
     from rig.model import forward, load_design
@@ -26,9 +26,12 @@ def run_vision_benchmark(frames: int = 120, repeats: int = 3, seed: int = 0) -> 
     cal = default_sim_calibration()
     renderer = Renderer(cal, design, RenderConditions(noise_sigma=2.0, blur_px=2.0, distractors=4), seed=seed)
     pose = forward(design, np.radians(np.linspace(0.0, 37.0, frames)))
-    t0 = time.perf_counter()
-    rendered = [renderer.render(pose.theta1[i], pose.theta2[i], pose.theta3[i]) for i in range(frames)]
-    render_ms = (time.perf_counter() - t0) / frames * 1e3
+    rendered, render_s = [], []
+    for i in range(frames):
+        t0 = time.perf_counter()
+        rendered.append(renderer.render(pose.theta1[i], pose.theta2[i], pose.theta3[i]))
+        render_s.append(time.perf_counter() - t0)
+    render_ms = float(np.median(render_s) * 1e3)        # median: robust to load spikes from elsewhere
     images = [f.image for f in rendered]
     h, w = images[0].shape[:2]
     det = MarkerDetector(cal, design, MarkerConfig())
@@ -62,17 +65,16 @@ def run_vision_benchmark(frames: int = 120, repeats: int = 3, seed: int = 0) -> 
             mask = cv2.inRange(hsv, (cfg.hue_lo, cfg.sat_min, cfg.val_min), (cfg.hue_hi, 255, 255))
             blob.detect(mask)
 
-    def best_of(fn, n_frames):
-        best = np.inf
-        for _ in range(repeats):
+    # Interleaved passes, best of each: a load spike from elsewhere hits all three alike.
+    best = {"full": np.inf, "tracked": np.inf, "baseline": np.inf}
+    for _ in range(repeats):
+        for key, fn in (("full", full), ("tracked", tracked), ("baseline", baseline)):
             t = time.perf_counter()
             fn()
-            best = min(best, time.perf_counter() - t)
-        return n_frames / best
-
-    fps_full = best_of(full, frames)
-    fps_tracked = best_of(tracked, frames - 1)       # the first frame of each pass is a full search
-    fps_base = best_of(baseline, frames)
+            best[key] = min(best[key], time.perf_counter() - t)
+    fps_full = frames / best["full"]
+    fps_tracked = (frames - 1) / best["tracked"]       # the first frame of each pass is a full search
+    fps_base = frames / best["baseline"]
     # Accuracy on the same frames (tracked pass), so the speed is not bought with precision.
     det.reset()
     errs = []

@@ -216,30 +216,37 @@ class MarkerDetector:
             return None
         return found, pts
 
-    def _offsets(self, names: list[str], plane_pts: np.ndarray) -> np.ndarray:
-        """Perspective offsets from a lazily filled 1 mm grid (they vary by < 0.001 px within a cell)."""
+    def _offsets(self, plane_pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Perspective offsets (px) and the local px → mm Jacobians, from a lazily filled 1 mm grid.
+
+        Within a cell the offset changes by < 0.001 px; the Jacobian turns the (0.03 px) offset into a plane
+        shift without a second pass through the lens model.
+        """
         cells = [(int(np.floor(x)), int(np.floor(y))) for x, y in plane_pts]
         todo = [c for c in dict.fromkeys(cells) if c not in self._offset_cache]
         if todo:
-            fresh = self._perspective_offsets(np.array(todo, float) + 0.5)
-            self._offset_cache.update(zip(todo, fresh))
-        return np.array([self._offset_cache[c] for c in cells])
+            offs, jacs = self._perspective_offsets(np.array(todo, float) + 0.5)
+            self._offset_cache.update(zip(todo, zip(offs, jacs)))
+        hits = [self._offset_cache[c] for c in cells]
+        return np.array([h[0] for h in hits]), np.array([h[1] for h in hits])
 
-    def _perspective_offsets(self, plane_pts: np.ndarray) -> np.ndarray:
-        """Centroid of each projected disc minus the projection of its centre (px), for discs at ``plane_pts``."""
+    def _perspective_offsets(self, plane_pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Centroid of each projected disc minus the projection of its centre (px), and d(mm)/d(px) there."""
         r = self.config.marker_diameter_mm / 2
         n = len(plane_pts)
+        h = 0.25
         outline = (plane_pts[:, None, :] + r * _OUTLINE[None]).reshape(-1, 2)
-        proj = self.calibration.plane_to_pixel(np.vstack([outline, plane_pts]))
-        poly = proj[:-n].reshape(n, -1, 2)
-        centre = proj[-n:]
+        proj = self.calibration.plane_to_pixel(np.vstack([outline, plane_pts, plane_pts + [h, 0], plane_pts + [0, h]]))
+        poly = proj[:-3 * n].reshape(n, -1, 2)
+        centre, px_dx, px_dy = proj[-3 * n:-2 * n], proj[-2 * n:-n], proj[-n:]
         x, y = poly[..., 0] - centre[:, None, 0], poly[..., 1] - centre[:, None, 1]
         xn, yn = np.roll(x, -1, axis=1), np.roll(y, -1, axis=1)
         cross = x * yn - xn * y
         area = cross.sum(axis=1) / 2
         cx = ((x + xn) * cross).sum(axis=1) / (6 * area)
         cy = ((y + yn) * cross).sum(axis=1) / (6 * area)
-        return np.column_stack([cx, cy])
+        d_px_d_mm = np.stack([(px_dx - centre) / h, (px_dy - centre) / h], axis=2)     # (n, 2 px, 2 mm)
+        return np.column_stack([cx, cy]), np.linalg.inv(d_px_d_mm)
 
     def _finish(self, found: dict[str, Blob], tracked: bool, candidates: int,
                 raw_plane: np.ndarray | None = None) -> Detection:
@@ -257,8 +264,9 @@ class MarkerDetector:
         plane = None
         if self._planar:
             plane = self._plane(raw) if raw_plane is None else raw_plane
-            px = raw - self._offsets(names, plane)
-            plane = self._plane(px)
+            offset, jac = self._offsets(plane)
+            px = raw - offset
+            plane = plane - np.einsum("nij,nj->ni", jac, offset)
         det.markers = {n: (float(x), float(y)) for n, (x, y) in zip(names, px)}
         det.contrast = {n: found[n].contrast for n in names}
         if any(found[n].contrast < cfg.min_contrast for n in names):
