@@ -173,3 +173,25 @@ def test_a_blob_at_the_right_distance_but_off_every_pose_of_the_model_is_not_nam
     assert sorted(d.markers) == ["J1", "J2"] and d.missing == ["J3", "TIP"]
     loose = MarkerDetector(CAL, DESIGN, MarkerDetector(CAL, DESIGN).config.replace(path_tol_mm=500.0))
     assert "J3" in loose.detect(image).markers      # only the model-path gate kept it out
+
+
+def test_explicit_angles_off_the_model_path_as_with_backlash_are_measured_frame_by_frame():
+    rng = np.random.default_rng(11)
+    r = Renderer(CAL, DESIGN, RenderConditions(noise_sigma=1.0, distractors=5), seed=11)
+    det = MarkerDetector(CAL, DESIGN)
+    for th1 in np.radians(rng.uniform(0, 37, 8)):
+        pose = forward(DESIGN, np.array([th1]))
+        th = (th1, pose.theta2[0] + np.radians(rng.uniform(-3, 3)), pose.theta3[0] + np.radians(rng.uniform(-3, 3)))
+        det.reset()
+        d = det.detect(r.render(*th).image)
+        assert not d.missing and "link_length_mismatch" not in d.flags
+        np.testing.assert_allclose(d.theta_deg, np.degrees(th), atol=0.05)
+
+
+@pytest.mark.parametrize("design_name", ["paper-original"])
+def test_another_design_is_rendered_and_measured_with_its_own_link_lengths(design_name):
+    design = load_design(design_name)
+    frames = _sequence(RenderConditions(noise_sigma=1.0), n=8, design=design, theta1_deg=(0, design.theta1_end))
+    px, ang, wrong, dets = _replay(frames, MarkerDetector(CAL, design))
+    assert wrong == 0 and len(px) == 32
+    assert np.all(np.sqrt(np.mean(ang ** 2, axis=0)) <= 0.05)
