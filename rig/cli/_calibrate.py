@@ -40,7 +40,7 @@ def calibrate(
     size: Optional[str] = typer.Option(None, "--size", help=SIZE_HELP),
     square: Optional[float] = typer.Option(None, "--square", help=SQUARE_HELP),
     marker: Optional[float] = typer.Option(None, "--marker", help=MARKER_HELP),
-    dictionary: Optional[str] = typer.Option(None, "--dictionary", help="ArUco dictionary (ChArUco), e.g. DICT_5X5_100"),
+    dictionary: Optional[str] = typer.Option(None, "--dictionary", help="ArUco dictionary (ChArUco): DICT_5X5_100"),
     legacy: bool = typer.Option(False, "--legacy", help="ChArUco board from OpenCV < 4.6 or calib.io (even rows)"),
     out: Optional[Path] = typer.Option(None, "--out", help="calibration file to write (JSON)"),
     views: int = typer.Option(20, "--views", help="live: views to keep"),
@@ -59,7 +59,7 @@ def calibrate(
     board = _board(pattern, size, square, marker, dictionary, legacy)
     import cv2
 
-    from rig.vision._calibrate import calibrate_views, detect_images, list_images
+    from rig.vision._calibrate import calibrate_views, list_images
     flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
     if images is not None:
         paths = list_images(images)
@@ -164,7 +164,7 @@ def plane(
     legacy: bool = typer.Option(False, "--legacy", help="legacy ChArUco layout"),
     origin_x: float = typer.Option(0.0, "--origin-x", help="J1's x in board coordinates (mm)"),
     origin_y: float = typer.Option(0.0, "--origin-y", help="J1's y in board coordinates (mm)"),
-    angle: float = typer.Option(0.0, "--angle", help="model x axis (straight finger) from board x towards board y, deg"),
+    angle: float = typer.Option(0.0, "--angle", help="model x axis (straight finger) from board x towards y, deg"),
     flip_y: bool = typer.Option(False, "--flip-y", help="flexion points against the (rotated) board y axis"),
     height: float = typer.Option(0.0, "--height", help="marker plane above the board surface, mm"),
     out: Path = typer.Option(..., "--out", help="calibration file to write (intrinsics + plane)"),

@@ -169,7 +169,8 @@ def board_from_dict(data: dict) -> Board:
         return Board(data["pattern"], int(cols), int(rows), float(data["square_mm"]), data.get("marker_mm"),
                      data.get("dictionary"), bool(data.get("legacy", False)))
     except (KeyError, TypeError, ValueError) as exc:
-        raise CalibrationError(f"board entry {data!r} is incomplete ({exc}); it needs pattern, size, square_mm") from None
+        raise CalibrationError(f"board entry {data!r} is incomplete ({exc}); it needs pattern, size, "
+                               f"square_mm") from None
 
 
 # -- detection ------------------------------------------------------------------------------------------------

@@ -56,8 +56,9 @@ def run(views: int = 12, patterns=tuple(SPECS), image_size=(960, 600), seed: int
         rms_cv, K_cv, n_cv = _opencv(board, images, image_size)
         t_cv = time.perf_counter() - t0
         K0, K = cam.camera_matrix, ours.calibration.camera_matrix
-        err = lambda k: {"fx_pct": 100 * (k[0, 0] / K0[0, 0] - 1), "fy_pct": 100 * (k[1, 1] / K0[1, 1] - 1),  # noqa: E731
-                         "cx_px": k[0, 2] - K0[0, 2], "cy_px": k[1, 2] - K0[1, 2]}
+        def err(k):
+            return {"fx_pct": 100 * (k[0, 0] / K0[0, 0] - 1), "fy_pct": 100 * (k[1, 1] / K0[1, 1] - 1),
+                    "cx_px": k[0, 2] - K0[0, 2], "cy_px": k[1, 2] - K0[1, 2]}
         out["patterns"][name] = {"ours_s": t_ours, "opencv_s": t_cv, "time_ratio": t_ours / t_cv,
                                  "ours_rms_px": ours.calibration.rms_px, "opencv_rms_px": rms_cv,
                                  "ours_views": len(ours.views_used), "opencv_views": n_cv,

@@ -15,7 +15,7 @@ import numpy as np
 
 from rig.errors import DeviceUnavailable
 from rig.vision._board import Board, BoardDetector
-from rig.vision._calibrate import (COVERAGE_GRID, TILT_BINS_DEG, View, coverage_cells, tilt_bin, view_tilt_deg)
+from rig.vision._calibrate import COVERAGE_GRID, View, coverage_cells, tilt_bin, view_tilt_deg
 
 
 @dataclass
