@@ -13,7 +13,8 @@ from rig.cli._common import emit_json, log
 
 def _progress(label: str, enabled: bool):
     """A rich progress bar on stderr, as a (done, total) callback; a no-op when disabled."""
-    if not enabled:
+    import sys
+    if not enabled or not sys.stderr.isatty():
         return None, None
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
@@ -70,6 +71,13 @@ def analyze(
 
     if compare is not None and len(datasets) != 1:
         raise ConfigError(f"--compare takes one DATASET and one OTHER; got {len(datasets)} datasets")
+    # Inputs checked before any work: a bad file is one line, not a failure half-way through.
+    if calibration is not None:
+        from rig.vision import load_calibration
+        load_calibration(calibration)
+    if marker_config is not None:
+        from rig.vision import load_marker_config
+        load_marker_config(marker_config)
     options = Options(redetect, str(calibration) if calibration else None,
                       str(marker_config) if marker_config else None, str(report) if report else None,
                       not no_fit, jobs)
@@ -102,11 +110,13 @@ def analyze(
                 _print_comparison(summary["comparison"])
         return
     bar, update = _progress("datasets", True)
-    bar.start()
+    if bar:
+        bar.start()
     try:
         results = analyze_many(datasets, options, jobs=jobs, progress=update)
     finally:
-        bar.stop()
+        if bar:
+            bar.stop()
     failed = [r for r in results if r.get("status") == "error"]
     if json_out:
         emit_json({"datasets": results})

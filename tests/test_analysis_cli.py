@@ -1,0 +1,172 @@
+"""`rig analyze` end to end on datasets written by rig.data (synthetic plant tables) and by `rig run --sim --fast`."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rig.data import DatasetWriter
+
+from test_analysis_plant import BACKLASH_DEG, synthetic_frames
+
+BRIEF_KEYS = ["status", "frames", "valid_frames", "theta2", "theta3", "hysteresis_deg", "backlash_deg",
+              "identified_design"]
+
+
+def rig(*args, timeout=300):
+    return subprocess.run([sys.executable, "-c", "from rig.cli import main; main()", *map(str, args)],
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def write_dataset(path: Path, *, close: bool = True, design_name: str = "paper-optimized", seed: int = 0,
+                  cycles: int = 3) -> Path:
+    df, nominal, crank, truth = synthetic_frames(seed=seed, design_name=design_name, cycles=cycles)
+    w = DatasetWriter(path, {"design": nominal.to_file_dict(), "actuator_geometry": crank.to_json(),
+                             "truth": truth}, flush_rows=200)
+    for row in df.to_dict("records"):
+        w.add_frame(row, None)
+    if close:
+        w.close("complete", "test")
+    else:
+        w.flush()
+        w.sync()
+    return path
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return write_dataset(tmp_path_factory.mktemp("ds") / "synthetic")
+
+
+def test_json_has_the_briefs_shape_and_recovers_the_backlash(dataset):
+    r = rig("analyze", dataset, "--json")
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    assert list(s)[:len(BRIEF_KEYS)] == BRIEF_KEYS
+    assert s["status"] == "complete" and s["frames"] == s["valid_frames"] > 500
+    for j in (2, 3):
+        assert set(s[f"theta{j}"]) >= {"rms_error_deg", "max_abs_error_deg", "max_error_percent"}
+        assert s[f"theta{j}"]["extension"]["frames"] > 0 and s[f"theta{j}"]["retraction"]["frames"] > 0
+    for j in (1, 2, 3):
+        assert s["backlash_deg"][f"theta{j}"] == pytest.approx(BACKLASH_DEG[j], rel=0.2)
+    assert set(s["identified_design"]) >= {"d1", "d2", "d3", "d4", "phi1", "phi2", "phi3", "phi4"}
+    assert s["truth_check"]["backlash"]["theta2"]["relative_error"] < 0.2
+
+
+def test_report_writes_plots_html_csv_and_a_readable_replay(dataset, tmp_path):
+    out = tmp_path / "report"
+    r = rig("analyze", dataset, "--report", out)
+    assert r.returncode == 0, r.stderr
+    html = (out / "report.html").read_text()
+    assert html.count("data:image/png;base64,") >= 4 and "As-built identification" in html
+    for name in ("fig10_theta_vs_theta1.png", "errors_vs_theta1.png", "backlash.png", "time_series.png",
+                 "truth_errors.png", "summary.json"):
+        assert (out / name).stat().st_size > 1000
+    import pandas as pd
+    csv = pd.read_csv(out / "frames.csv")
+    assert len(csv) == json.loads((out / "summary.json").read_text())["frames"]
+    assert {"err2_deg", "pct3", "direction", "engaged2"} <= set(csv.columns)
+    from rerun.chunk import RrdReader
+    paths = {c.entity_path for c in RrdReader(out / "replay.rrd").stream()}
+    assert {"/angles/theta2/measured", "/errors/theta3", "/model/linkage", "/replay/measured_linkage"} <= paths
+
+
+def test_not_a_dataset_is_one_line_and_exit_2(tmp_path):
+    r = rig("analyze", tmp_path, "--json")
+    assert r.returncode == 2
+    assert r.stderr.strip().count("\n") == 0 and r.stderr.startswith("rig: error:") and "manifest" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_batch_over_several_datasets_keeps_going_past_a_bad_one(dataset, tmp_path):
+    second = write_dataset(tmp_path / "second", seed=4, cycles=2)
+    r = rig("analyze", dataset, second, tmp_path / "nothing", "--json", "--jobs", "2")
+    assert r.returncode == 2
+    out = json.loads(r.stdout)["datasets"]
+    assert [d["status"] for d in out] == ["complete", "complete", "error"]
+    assert out[1]["dataset"].endswith("second") and "not a dataset" in out[2]["error"]
+    assert "rig: error:" in r.stderr
+
+
+def test_a_killed_run_is_analysed_as_far_as_it_was_flushed(tmp_path):
+    path = write_dataset(tmp_path / "killed", close=False)
+    r = rig("analyze", path, "--json")
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    assert s["status"] == "incomplete"
+    assert s["frames"] > 0 and any("running" in p for p in s["skipped"])
+
+
+def test_hand_edited_rows_are_skipped_and_named(tmp_path):
+    import pandas as pd
+    path = write_dataset(tmp_path / "edited", cycles=2)
+    table = path / "tables" / "frames.parquet"
+    df = pd.read_parquet(table)
+    df.loc[5:9, "theta2_deg"] = 250.0
+    df.to_parquet(table)
+    s = json.loads(rig("analyze", path, "--json", "--no-fit").stdout)
+    assert any("impossible angles" in p for p in s["skipped"])
+    assert s["valid_frames"] == s["frames"] - 5
+    assert s["identified_design"] is None
+
+
+def test_compare_reports_measured_object_size_and_grasp_time_improvements(tmp_path):
+    original = write_dataset(tmp_path / "original", design_name="paper-original", cycles=2)
+    optimized = write_dataset(tmp_path / "optimized", cycles=2)
+    r = rig("analyze", original, "--compare", optimized, "--json", "--no-fit")
+    assert r.returncode == 0, r.stderr
+    c = json.loads(r.stdout)["comparison"]
+    sizes = [row for row in c["object_size"] if row["improvement_measured_percent"] is not None]
+    assert sizes, c["object_size"]
+    for row in sizes:
+        # the optimized linkage wraps much smaller objects (paper: ~63 %); measured close to the model
+        assert row["improvement_measured_percent"] > 40
+        assert row["second_measured_mm"] == pytest.approx(row["second_model_mm"], rel=0.15)
+    times = [row for row in c["grasp_time"] if row["improvement_measured_percent"] is not None]
+    assert times and all(row["improvement_measured_percent"] > 30 for row in times)
+
+
+@pytest.fixture(scope="module")
+def sim_dataset(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sim") / "run"
+    r = rig("run", "--sim", "--fast", "--duration", "3", "--out", out, "--json", "--no-progress", timeout=600)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+def test_redetection_of_a_sim_run_reproduces_the_recorded_angles(sim_dataset):
+    recorded = json.loads(rig("analyze", sim_dataset, "--json", "--no-fit").stdout)
+    r = rig("analyze", sim_dataset, "--json", "--no-fit", "--redetect", "--jobs", "2")
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    assert s["valid_frames"] == recorded["valid_frames"] > 100
+    assert s["truth_errors"]["theta2"]["rms_error_deg"] < 0.05
+    assert s["theta2"]["rms_error_deg"] == pytest.approx(recorded["theta2"]["rms_error_deg"], abs=0.01)
+
+
+def test_redetection_with_a_wrong_calibration_is_flagged_per_frame_not_a_traceback(sim_dataset, tmp_path):
+    from rig.vision import load_calibration
+    from rig.data import open_dataset
+    d = open_dataset(sim_dataset).calibration.to_dict()
+    d["image_size"] = [640, 480]
+    bad = tmp_path / "small.json"
+    bad.write_text(json.dumps(d))
+    load_calibration(bad)   # a valid file, just for another camera
+    r = rig("analyze", sim_dataset, "--json", "--no-fit", "--calibration", bad)
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    assert s["valid_frames"] == 0
+    assert any("could not be analysed" in p and "640x480" in p for p in s["skipped"])
+
+
+def test_bad_calibration_file_is_one_line_and_exit_2(sim_dataset, tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    r = rig("analyze", sim_dataset, "--calibration", bad)
+    assert r.returncode == 2 and r.stderr.startswith("rig: error:") and "Traceback" not in r.stderr
