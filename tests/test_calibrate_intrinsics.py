@@ -101,6 +101,24 @@ def test_charuco_board_partly_hidden_still_calibrates(renders, camera):
     assert efx < 0.002 and efy < 0.002 and ecx < 1.0 and ecy < 1.0
 
 
+def test_noisy_renders_still_give_the_camera_within_a_few_tenths_of_a_percent(camera):
+    board = make_board(*BOARDS["chessboard"])
+    views = []
+    det = BoardDetector(board)
+    for k, (r, t) in enumerate(sample_views(camera, board, N_VIEWS, seed=12)):
+        d = det.detect(render_board(camera, board, r, t, blur_px=0.8, noise_sigma=3.0, seed=k))
+        assert d is not None
+        views.append(View(f"noisy{k}", d))
+    result = calibrate_views(board, views, camera.image_size)
+    efx, efy, ecx, ecy = _errors(result.calibration.camera_matrix, camera.camera_matrix)
+    print(f"noisy: rms {result.calibration.rms_px:.4f} px, fx {efx:.3%} cx {ecx:.3f} cy {ecy:.3f} px")
+    assert result.calibration.rms_px < 0.2
+    assert efx < 0.003 and efy < 0.003 and ecx < 1.5 and ecy < 1.5
+    # The reported standard deviations are honest: the true errors are within a few sigma.
+    assert abs(result.calibration.camera_matrix[0, 0] - camera.camera_matrix[0, 0]) < 4 * result.std["fx"] + 0.05
+    assert ecx < 4 * result.std["cx"] + 0.1
+
+
 def test_a_bad_view_is_rejected_with_its_reason_and_the_rest_recalibrated(renders, camera):
     board, images = renders["chessboard"]
     views = _views(board, images)

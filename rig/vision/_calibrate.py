@@ -137,7 +137,8 @@ def calibrate_views(board: Board, views: list[View], image_size, *, flags: int =
             break
         for i in sorted(bad, reverse=True):
             rejected.append({"path": views[i].name, "reason": f"outlier: view RMS {per_view[i]:.3f} px > "
-                             f"{limit:.3f} px (3x median); blurred, moved or misdetected — retake it"})
+                             f"{limit:.3f} px (3x the median, at least {OUTLIER_FLOOR_PX} px); blurred, moved or "
+                             f"misdetected: retake it"})
             del views[i]
     corrected = False
     if board.pattern in ("circles", "acircles") and board.marker_mm:
