@@ -30,7 +30,7 @@ from rig.data._schema import (FRAMES_DIR, MANIFEST, SCHEMA, SCHEMA_VERSION, STAT
 from rig.errors import DatasetError
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
+def atomic_write_bytes(path: Path, data) -> None:
     """Write ``data`` to ``path`` through a temporary file and a rename (readers never see half a file)."""
     tmp = path.with_name(f".{path.name}.tmp")
     with open(tmp, "wb") as fh:
@@ -241,7 +241,7 @@ class DatasetWriter:
         ok, buf = cv2.imencode(".png", image, self._png_params)
         if not ok:
             raise DatasetError(f"cannot encode frame {path.name} (shape {image.shape})")
-        self._write_bytes(path, buf.tobytes())
+        self._write_bytes(path, memoryview(buf))   # bytes-like: no 2.7 MB copy per frame
         with self._lock:
             self.images_written += 1
             self.image_bytes += len(buf)

@@ -16,6 +16,7 @@ import platform
 import signal
 import subprocess
 import threading
+import time
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,6 +49,14 @@ class RunResult:
                 "theta2_max_error_percent": self.summary.get("theta2_max_error_percent"),
                 "theta3_max_error_percent": self.summary.get("theta3_max_error_percent"),
                 **{k: v for k, v in self.summary.items() if k not in ("frames",)}}
+
+
+class _Finished(Exception):
+    """Internal: the run ended normally (profile done, duration reached)."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
 
 
 class _Stop(Exception):
@@ -105,6 +114,7 @@ class Runner:
         self.errors_pct = {2: [], 3: []}
         self.live = {}
         self._summary_rows: list[tuple] = []
+        self.processing_s: list[float] = []   # wall time to detect, compare, record and log each frame
 
     # -- signals ---------------------------------------------------------------------------------------------
     def request_stop(self, reason: str) -> None:
@@ -186,49 +196,64 @@ class Runner:
 
     def _loop(self, plan) -> str:
         """Run the plan; returns why it ended normally (raises _Stop otherwise)."""
-        steps = iter(plan)
-        step, step_t0 = None, 0.0
-        capture_interval, next_capture = 0.0, -math.inf
-        phase, cycle, cmd_mm = "home", 0, math.nan
-        while True:
-            if self._stop_request:
-                raise _Stop("aborted", self._stop_request)
-            now = self.clock.now()
-            if self.duration_s is not None and now - self.t0 >= self.duration_s:
-                return f"duration {self.duration_s:g} s reached"
-            # advance the plan until a step is running
-            while step is None or self._step_done(step, now - step_t0):
-                step = next(steps, None)
-                if step is None:
-                    return "profile finished"
-                step_t0 = now
-                phase, cycle = step.phase, step.cycle
-                if isinstance(step, Capture):
-                    capture_interval = step.interval_s
-                elif isinstance(step, Move):
-                    cmd_mm = step.target_mm
-                    self.actuator.start_move(step.target_mm, step.speed_mm_s)
-                    self._event("step", f"move to {step.target_mm:.3f} mm at {step.speed_mm_s:g} mm/s ({phase} {cycle})")
-                elif isinstance(step, Hold):
-                    self._event("step", f"hold {step.duration_s:g} s ({phase} {cycle})")
-            frame = self.camera.read()
-            self._drain_actuator()
-            if frame is None:
-                if getattr(self.camera, "live", True):
-                    raise _Stop("failed", f"camera {getattr(self.camera, 'source', '')} delivered no frame")
-                self._event("device", "camera stream ended")
-                return "camera stream ended (replayed frames all read)"
-            self.dropped += frame.dropped
-            if frame.dropped:
-                self._event("warning", f"{frame.dropped} camera frame(s) dropped before frame {frame.index}")
-            t_rel = frame.t_s - self.t0
-            if capture_interval > 0:
-                if t_rel < next_capture:
-                    continue
-                next_capture = max(next_capture + capture_interval, t_rel) if math.isfinite(next_capture) \
-                    else t_rel + capture_interval
-            self._record_frame(frame, t_rel, phase, cycle, cmd_mm)
-            self.writer.raise_if_failed()
+        self._steps = iter(plan)
+        self._step, self._step_t0 = None, 0.0
+        self._capture_interval, next_capture = 0.0, -math.inf
+        self._phase, self._cycle, self._cmd_mm = "home", 0, math.nan
+        if hasattr(self.camera, "idle"):
+            self.camera.idle = self._service     # a camera waiting on a virtual clock keeps the rig serviced
+        try:
+            while True:
+                self._service()
+                frame = self.camera.read()
+                self._drain_actuator()
+                if frame is None:
+                    if getattr(self.camera, "live", True):
+                        raise _Stop("failed", f"camera {getattr(self.camera, 'source', '')} delivered no frame")
+                    self._event("device", "camera stream ended")
+                    return "camera stream ended (replayed frames all read)"
+                self.dropped += frame.dropped
+                if frame.dropped:
+                    self._event("warning", f"{frame.dropped} camera frame(s) dropped before frame {frame.index}")
+                t_rel = frame.t_s - self.t0
+                if self._capture_interval > 0:
+                    if t_rel < next_capture - 1e-9:
+                        continue
+                    next_capture = next_capture + self._capture_interval if math.isfinite(next_capture) \
+                        else t_rel + self._capture_interval
+                t_proc = time.perf_counter()
+                self._record_frame(frame, t_rel, self._phase, self._cycle, self._cmd_mm)
+                self.processing_s.append(time.perf_counter() - t_proc)
+                self.writer.raise_if_failed()
+        except _Finished as done:
+            return done.reason
+        finally:
+            if hasattr(self.camera, "idle"):
+                self.camera.idle = None
+
+    def _service(self) -> None:
+        """Stop request, duration, plan progress, actuator I/O: every loop turn and while a camera waits."""
+        if self._stop_request:
+            raise _Stop("aborted", self._stop_request)
+        now = self.clock.now()
+        if self.duration_s is not None and now - self.t0 >= self.duration_s - 1e-9:
+            raise _Finished(f"duration {self.duration_s:g} s reached")
+        while self._step is None or self._step_done(self._step, now - self._step_t0):
+            step = self._step = next(self._steps, None)
+            if step is None:
+                raise _Finished("profile finished")
+            self._step_t0 = now
+            self._phase, self._cycle = step.phase, step.cycle
+            if isinstance(step, Capture):
+                self._capture_interval = step.interval_s
+            elif isinstance(step, Move):
+                self._cmd_mm = step.target_mm
+                self.actuator.start_move(step.target_mm, step.speed_mm_s)
+                self._event("step", f"move to {step.target_mm:.3f} mm at {step.speed_mm_s:g} mm/s "
+                                    f"({step.phase} {step.cycle})")
+            elif isinstance(step, Hold):
+                self._event("step", f"hold {step.duration_s:g} s ({step.phase} {step.cycle})")
+        self._drain_actuator()
 
     def _step_done(self, step, elapsed_s: float) -> bool:
         if isinstance(step, Capture):
@@ -355,12 +380,12 @@ class Runner:
             note = f"stop command failed ({exc}); the firmware watchdog stops the motor"
         if not note:
             try:
-                self.clock.sleep(0.06)          # a few telemetry periods: record the state after the stop
-                tels = self.actuator.poll()
-                tel = tels[-1] if tels else self.actuator.status()
-                self._record_telemetry(tels)
-                self._event("device", f"actuator stopped: state {getattr(tel.state, 'name', tel.state)} "
-                                      f"at {tel.position_mm:.3f} mm")
+                state, tel = self._wait_stopped(timeout_s=1.5)
+                if state in ("MOVING", "HOMING"):   # a controlled stop that does not come to rest: cut the drive
+                    self.actuator.estop()
+                    state, tel = self._wait_stopped(timeout_s=0.2)
+                    note = f"the actuator did not come to rest after stop; e-stopped ({state})"
+                self._event("device", f"actuator stopped: state {state} at {tel.position_mm:.3f} mm")
             except Exception:  # noqa: BLE001 - recording the stop is best effort (the disk may be full)
                 pass
         try:
@@ -373,6 +398,19 @@ class Runner:
             pass
         return note
 
+    def _wait_stopped(self, timeout_s: float):
+        """Poll (and record) telemetry until the actuator is no longer moving; returns (state name, telemetry)."""
+        t_end = self.clock.now() + timeout_s
+        tel = self._latest_tel
+        while True:
+            self.clock.sleep(0.02)
+            tels = self.actuator.poll()
+            self._record_telemetry(tels)
+            tel = tels[-1] if tels else (tel or self.actuator.status())
+            state = getattr(tel.state, "name", str(tel.state))
+            if state not in ("MOVING", "HOMING") or self.clock.now() >= t_end:
+                return state, tel
+
     def _close(self, status: str, reason: str) -> RunResult:
         try:
             self._event("stop", f"{status}: {reason}")
@@ -384,6 +422,9 @@ class Runner:
             reason = f"{reason}; rerun recording not closed cleanly ({exc})"
         import pandas as pd
         summary = run_summary(pd.DataFrame(self._summary_rows, columns=_SUMMARY_COLUMNS), self.min_model_deg)
+        if self.processing_s:
+            ms = np.asarray(self.processing_s) * 1000
+            summary.update(processing_ms_median=float(np.median(ms)), processing_ms_p95=float(np.percentile(ms, 95)))
         manifest = self.writer.close(status, reason, summary=summary,
                                      counts={"frames": self.frames, "dropped_frames": self.dropped})
         status, reason = manifest["status"], manifest["reason"]

@@ -39,6 +39,8 @@ class SimCamera(CameraSource):
         self._dropped_pending = 0
         self.dropped_total = 0
         self.lost = False        # fault injection: the camera goes away
+        self.idle = None         # virtual clock: called between short sleeps while waiting for a frame
+        self.max_sleep_s = 0.02  # ... so the host keeps talking to the actuator (its watchdog is 0.5 s)
         self._queue: queue.Queue = queue.Queue(maxsize=max(1, int(buffer_frames)))
         self._stop = threading.Event()
         self._error: BaseException | None = None
@@ -86,9 +88,10 @@ class SimCamera(CameraSource):
             raise DeviceUnavailable(f"{self.source}: the camera stopped delivering frames")
         if not self.threaded:
             t_due = self._t0 + self._next * self.period_s
-            now = self.clock.now()
-            if now < t_due:
-                self.clock.sleep(t_due - now)
+            while (now := self.clock.now()) < t_due:
+                self.clock.sleep(min(t_due - now, self.max_sleep_s))
+                if self.idle is not None and self.clock.now() < t_due:
+                    self.idle()
             frame = self._expose(self._next, t_due)
             self._next += 1
             return frame
