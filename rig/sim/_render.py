@@ -223,11 +223,14 @@ class Renderer:
         return img
 
     def _swept_markers_mm(self) -> np.ndarray:
-        """Marker positions over the whole stroke and some more (for keeping distractors off the linkage)."""
+        """Points along every link and pivot over the whole stroke and some more (distractors keep clear)."""
         from rig.model._kinematics import forward
         th = np.radians(np.linspace(-5.0, max(40.0, self.design.theta1_end + 5), 60))
-        pose = forward(self.design, th, check=False)
-        pts = np.concatenate([pose.points[n] for n in MARKER_NAMES + ("C1B", "C2A", "C2B")])
+        p = forward(self.design, th, check=False).points
+        t = np.linspace(0.0, 1.0, 12)[:, None, None]
+        pairs = [("J1", "J2"), ("J2", "J3"), ("J3", "TIP"), ("C1A", "C1B"), ("C2A", "C2B"), ("J2", "C1B"),
+                 ("J2", "C2A"), ("J3", "C2B"), ("J1", "C1A")]
+        pts = np.concatenate([(p[a] + t * (p[b] - p[a])).reshape(-1, 2) for a, b in pairs])
         return pts[np.all(np.isfinite(pts), axis=1)]
 
     def _draw_distractors(self, img: np.ndarray, rng: np.random.Generator) -> None:
@@ -300,31 +303,15 @@ class Renderer:
         sizes = [len(s) for s, _ in shapes]
         all_px = self._project(np.vstack([s for s, _ in shapes]))
         marker_px = self._project(np.array([pts[n] for n in MARKER_NAMES]))
-        lo = np.floor(np.vstack([all_px, marker_px]).min(axis=0)).astype(int) - 4
-        hi = np.ceil(np.vstack([all_px, marker_px]).max(axis=0)).astype(int) + 5
-        cx, cy = np.clip(marker_px.mean(axis=0), 0, [self.width - 1, self.height - 1]).astype(int)
-        g = float(self._illum[cy, cx])
-        start = 0
-        for (_, bgr), n in zip(shapes, sizes):
-            poly = np.round(all_px[start:start + n] * 16).astype(np.int32)
-            cv2.fillPoly(img, [poly], tuple(min(255.0, v * g) for v in bgr), cv2.LINE_AA, 4)
-            start += n
-        visible = {}
-        for name, (u, v) in zip(MARKER_NAMES, marker_px):
-            inside = 0 <= u < self.width and 0 <= v < self.height
-            visible[name] = bool(inside and name not in c.occlude)
-            self._draw_disc(img, pts[name], c.marker_diameter_mm / 2, (u, v), _MARKER_BGR)
-        for name in c.occlude:
-            # A card in front of the marker (drawn last, so the marker is fully hidden).
-            p = pts[name]
-            card = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]]) * (c.marker_diameter_mm * 0.9) + p
-            self._fill(img, card, _OCCLUDER_BGR)
-        if self._blur_kernel is not None:
-            x0, y0 = np.maximum(lo, 0)
-            x1, y1 = np.minimum(hi, [self.width, self.height])
-            if x1 > x0 and y1 > y0:
-                roi = img[y0:y1, x0:x1]
-                roi[:] = cv2.filter2D(roi, -1, self._blur_kernel, borderType=cv2.BORDER_REPLICATE)
+        visible = {n: bool(0 <= u < self.width and 0 <= v < self.height and n not in c.occlude)
+                   for n, (u, v) in zip(MARKER_NAMES, marker_px)}
+        # The moving parts go into a premultiplied colour layer C with coverage A over an ROI, which is blurred
+        # (moving parts only: the stand stays sharp) and composited over the cached background: out = bg·(1−A) + C.
+        margin = 4 + (self._blur_kernel.shape[0] if self._blur_kernel is not None else 0)
+        x0, y0 = np.maximum(np.floor(all_px.min(axis=0)).astype(int) - margin, 0)
+        x1, y1 = np.minimum(np.ceil(all_px.max(axis=0)).astype(int) + margin + 1, [self.width, self.height])
+        if x1 > x0 and y1 > y0:
+            self._draw_moving(img, (x0, y0, x1, y1), shapes, sizes, all_px, marker_px, pts)
         if self._noise_bank is not None:
             bank, pad = self._noise_bank
             pos, neg = bank[int(self.rng.integers(len(bank)))]
@@ -335,22 +322,70 @@ class Renderer:
         truth = {n: (float(u), float(v)) for n, (u, v) in zip(MARKER_NAMES, marker_px)}
         return Frame(img, truth, visible, (float(theta1), float(theta2), float(theta3)), pts)
 
+    def _draw_moving(self, img, roi_box, shapes, sizes, all_px, marker_px, pts) -> None:
+        c = self.conditions
+        x0, y0, x1, y1 = roi_box
+        h, w = y1 - y0, x1 - x0
+        cx, cy = np.clip(marker_px.mean(axis=0), 0, [self.width - 1, self.height - 1]).astype(int)
+        g = float(self._illum[cy, cx])
+        origin = np.array([x0, y0], float)
+        col8 = np.zeros((h, w, 3), np.uint8)
+        cov8 = np.zeros((h, w), np.uint8)
+        start = 0
+        for (_, bgr), n in zip(shapes, sizes):
+            poly = [np.round((all_px[start:start + n] - origin) * 16).astype(np.int32)]
+            cv2.fillPoly(col8, poly, tuple(min(255.0, v * g) for v in bgr), cv2.LINE_AA, 4)
+            cv2.fillPoly(cov8, poly, 255, cv2.LINE_AA, 4)
+            start += n
+        C = col8.astype(np.float32)
+        A = cov8.astype(np.float32) * np.float32(1 / 255)
+        for name in MARKER_NAMES:
+            hit = self._disc_coverage(pts[name], c.marker_diameter_mm / 2)
+            if hit is None:
+                continue
+            (wx0, wy0, wx1, wy1), cover = hit
+            wx0, wy0, wx1, wy1 = max(wx0, x0), max(wy0, y0), min(wx1, x1), min(wy1, y1)
+            if wx1 <= wx0 or wy1 <= wy0:
+                continue
+            cover = cover[wy0 - hit[0][1]:wy1 - hit[0][1], wx0 - hit[0][0]:wx1 - hit[0][0], None]
+            sub = np.s_[wy0 - y0:wy1 - y0, wx0 - x0:wx1 - x0]
+            colour = np.asarray(_MARKER_BGR, np.float32) * self._illum[wy0:wy1, wx0:wx1, None]
+            C[sub] = C[sub] * (1 - cover) + colour * cover
+            A[sub] = A[sub] * (1 - cover[..., 0]) + cover[..., 0]
+        if c.occlude:
+            # A card in front of each hidden marker, over everything else.
+            card8 = np.zeros((h, w, 3), np.uint8)
+            cardA8 = np.zeros((h, w), np.uint8)
+            square = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]]) * (c.marker_diameter_mm * 0.9)
+            for name in c.occlude:
+                poly = [np.round((self._project(square + pts[name]) - origin) * 16).astype(np.int32)]
+                cv2.fillPoly(card8, poly, tuple(min(255.0, v * g) for v in _OCCLUDER_BGR), cv2.LINE_AA, 4)
+                cv2.fillPoly(cardA8, poly, 255, cv2.LINE_AA, 4)
+            a = cardA8.astype(np.float32) * np.float32(1 / 255)
+            C = C * (1 - a[..., None]) + card8.astype(np.float32)
+            A = A * (1 - a) + a
+        if self._blur_kernel is not None:
+            C = cv2.filter2D(C, -1, self._blur_kernel, borderType=cv2.BORDER_CONSTANT)
+            A = cv2.filter2D(A, -1, self._blur_kernel, borderType=cv2.BORDER_CONSTANT)
+        roi = img[y0:y1, x0:x1]
+        out = roi.astype(np.float32) * (1 - A)[..., None] + C
+        roi[:] = np.clip(out + 0.5, 0, 255).astype(np.uint8)
+
     def render_theta1(self, theta1: float) -> Frame:
         """A frame at the model's pose for joint-1 angle ``theta1`` (rad)."""
         from rig.model._kinematics import forward
         pose = forward(self.design, np.array([theta1]))
         return self.render(float(pose.theta1[0]), float(pose.theta2[0]), float(pose.theta3[0]))
 
-    def _draw_disc(self, img: np.ndarray, centre_mm, radius_mm: float, centre_px, bgr) -> None:
-        """Blend a plane disc with analytic coverage (signed distance to its edge, in local pixels)."""
-        # ROI from the projected disc: generous bound from a coarse outline.
+    def _disc_coverage(self, centre_mm, radius_mm: float):
+        """((x0, y0, x1, y1), coverage) of a plane disc: exact box-filter area of each pixel inside its edge."""
         outline = self._project(_circle(centre_mm, radius_mm * 1.05, 8))
         x0, y0 = np.floor(outline.min(axis=0)).astype(int) - 2
         x1, y1 = np.ceil(outline.max(axis=0)).astype(int) + 3
         x0, y0 = max(x0, 0), max(y0, 0)
         x1, y1 = min(x1, self.width), min(y1, self.height)
         if x1 - x0 < 3 or y1 - y0 < 3:
-            return
+            return None
         P = self._plane_map[y0:y1, x0:x1]
         dx = P[..., 0] - np.float32(centre_mm[0])
         dy = P[..., 1] - np.float32(centre_mm[1])
@@ -358,7 +393,15 @@ class Renderer:
         gy, gx = np.gradient(dist)
         scale = np.sqrt(gx * gx + gy * gy)           # mm per pixel along the radius
         np.maximum(scale, 1e-6, out=scale)
-        cover = _edge_coverage((radius_mm - dist) / scale, gx / scale, gy / scale)[..., None]
+        return (x0, y0, x1, y1), _edge_coverage((radius_mm - dist) / scale, gx / scale, gy / scale)
+
+    def _draw_disc(self, img: np.ndarray, centre_mm, radius_mm: float, centre_px, bgr) -> None:
+        """Blend a plane disc of colour ``bgr`` (scaled by the illumination) into ``img``."""
+        hit = self._disc_coverage(centre_mm, radius_mm)
+        if hit is None:
+            return
+        (x0, y0, x1, y1), cover = hit
+        cover = cover[..., None]
         colour = np.asarray(bgr, np.float32) * self._illum[y0:y1, x0:x1, None]
         roi = img[y0:y1, x0:x1]
-        roi[:] = np.clip(roi * (1.0 - cover) + colour * cover + 0.5, 0, 255).astype(np.uint8)
+        roi[:] = np.clip(roi * (1.0 - cover) + colour * cover + 0.5, 0, 255).astype(roi.dtype)
