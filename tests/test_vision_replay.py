@@ -195,3 +195,15 @@ def test_another_design_is_rendered_and_measured_with_its_own_link_lengths(desig
     px, ang, wrong, dets = _replay(frames, MarkerDetector(CAL, design))
     assert wrong == 0 and len(px) == 32
     assert np.all(np.sqrt(np.mean(ang ** 2, axis=0)) <= 0.05)
+
+
+@pytest.mark.parametrize("cast_bgr", [(0.7, 1.0, 1.25), (1.2, 1.0, 0.8), (0.6, 0.9, 1.4)])
+def test_a_warm_or_cold_colour_cast_of_the_lab_light_does_not_break_detection(cast_bgr):
+    frames = _sequence(RenderConditions(noise_sigma=1.5), n=6, seed=4)
+    det = MarkerDetector(CAL, DESIGN)
+    for f in frames:
+        cast = np.clip(f.image * np.array(cast_bgr), 0, 255).astype(np.uint8)
+        d = det.detect(cast)
+        assert not d.missing
+        for name, p in d.markers.items():
+            assert np.hypot(*np.subtract(p, f.markers_px[name])) < 0.1
