@@ -108,3 +108,23 @@ def test_the_plant_applies_backlash_per_joint_and_the_as_built_design():
 def test_plant_deviation_keys_are_checked():
     with pytest.raises(ConfigError, match="unknown key"):
         PlantSpec(design_deviation={"l7": 1.0})
+
+
+def test_every_example_configuration_loads_and_passes_the_checks_and_sim_toml_is_the_defaults():
+    from pathlib import Path
+
+    from rig.run import load_config
+    root = Path(__file__).resolve().parents[1] / "configs"
+    files = sorted(root.glob("*.toml"))
+    assert {"sim.toml", "rig.toml", "sample.toml", "step-hold.toml"} <= {f.name for f in files}
+    for f in files:
+        check_config(load_config(f))
+    sim, defaults = load_config(root / "sim.toml"), load_config(None)
+    sim.pop("source"), defaults.pop("source")
+    assert sim == defaults
+
+
+def test_bad_marker_settings_in_a_configuration_are_caught_by_the_checks():
+    cfg = config_from_dict({"markers": {"hue_lo": 300}}, "rig.toml")
+    with pytest.raises(ConfigError, match="hue_lo"):
+        check_config(cfg)

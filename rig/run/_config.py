@@ -166,6 +166,9 @@ def check_config(cfg: dict):
     except DesignError as exc:
         raise ConfigError(f"{cfg.get('source', 'config')}: design: {exc}") from None
     geometry = SliderCrank.from_json(cfg["actuator"]["geometry"])
+    if cfg["markers"]:
+        from rig.vision._config import marker_config_from_dict
+        marker_config_from_dict(cfg["markers"], f"{cfg.get('source', 'config')}: [markers]")
     p = cfg["profile"]
     strokes = [p["from_mm"], p["to_mm"]] if p["kind"] == "cycles" else list(p["positions_mm"])
     lo, hi = assembly_range(design)
