@@ -104,8 +104,10 @@ def test_rig_sim_render_then_rig_detect_recovers_truth_csv(tmp_path):
     assert list(truth[0])[:12] == ["frame", "theta1", "theta2", "theta3", "J1_x", "J1_y", "J2_x", "J2_y",
                                    "J3_x", "J3_y", "TIP_x", "TIP_y"]
     assert float(truth[-1]["theta1"]) == pytest.approx(30.0)
-    r = _rig("detect", *map(str, frames), "--calibration", str(out / "calibration.json"), "--json")
+    r = _rig("detect", *map(str, frames), "--calibration", str(out / "calibration.json"), "--json",
+             "--overlay", str(tmp_path / "overlay"))
     assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in (tmp_path / "overlay").glob("*.png")) == [p.name for p in frames]
     images = json.loads(r.stdout)["images"]
     for row, entry in zip(truth, images):
         assert entry["missing"] == ["J3"] and entry["theta2"] is None and entry["theta3"] is None

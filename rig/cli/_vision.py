@@ -40,6 +40,7 @@ def detect_cmd(images: Annotated[list[Path], typer.Argument(help="image files (P
                at: Annotated[Optional[list[str]], typer.Option("--at", help="with --tune: a marker centre X,Y (repeat)")] = None,
                radius: Annotated[Optional[float], typer.Option("--radius", help="with --tune and --at: marker radius, px")] = None,
                save: Annotated[Optional[Path], typer.Option("--save", help="with --tune: write the proposed config here")] = None,
+               overlay: Annotated[Optional[Path], typer.Option("--overlay", help="write each image with the named markers drawn into this folder")] = None,
                json_out: JsonOpt = False):
     """Find the J1, J2, J3, TIP markers in images; with a calibration also θ1..θ3 (degrees)."""
     from rig.model import load_design
@@ -71,6 +72,8 @@ def detect_cmd(images: Annotated[list[Path], typer.Argument(help="image files (P
             out.append(entry)
             continue
         readable += 1
+        if overlay is not None:
+            _write_overlay(overlay / f"{path.stem}.png", image, d)
         entry.update(d.to_dict())
         entry.pop("tracked", None)
         if cal is None:
@@ -91,6 +94,23 @@ def detect_cmd(images: Annotated[list[Path], typer.Argument(help="image files (P
             typer.echo(f"{e['path']}: {found}{angles}{flags}")
     if readable == 0:
         raise typer.Exit(1)
+
+
+def _write_overlay(path: Path, image, det) -> None:
+    """The image with each named marker ringed and labelled, the angles and flags in the corner."""
+    import cv2
+    path.parent.mkdir(parents=True, exist_ok=True)
+    out = image.copy()
+    for name, (x, y) in det.markers.items():
+        centre = (int(round(x * 16)), int(round(y * 16)))
+        cv2.circle(out, centre, 14 * 16, (0, 255, 255), 1, cv2.LINE_AA, 4)
+        cv2.drawMarker(out, (int(round(x)), int(round(y))), (0, 255, 255), cv2.MARKER_CROSS, 8, 1)
+        cv2.putText(out, name, (int(x) + 16, int(y) - 12), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 255, 255), 1, cv2.LINE_AA)
+    angles = "theta = " + ", ".join("-" if t is None else f"{t:.2f}" for t in det.theta_deg) + " deg"
+    for k, text in enumerate([angles] + ([" ".join(det.flags)] if det.flags else [])):
+        cv2.putText(out, text, (12, 28 + 26 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (0, 0, 255), 2, cv2.LINE_AA)
+    if not cv2.imwrite(str(path), out):
+        raise VisionError(f"{path}: cannot write the overlay image; check the folder is writable")
 
 
 def _read(path: Path):
