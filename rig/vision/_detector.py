@@ -88,7 +88,7 @@ class MarkerDetector:
         self._lengths = (self.design.l1, self.design.l2, self.design.l3)
         self._planar = calibration is not None and calibration.plane is not None
         self._plane = _PlaneMapper(calibration) if self._planar else None
-        self._offset_cache: dict[tuple[int, int], np.ndarray] = {}
+        self._offset_cache: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}   # 1 mm cell → offset, jac
         self._track: _Track | None = None
         self._paths: dict[str, np.ndarray] | None = None   # model paths of J2, J3, TIP (plane mm), lazily
         self._unanchored = False                      # last full search found only a partial chain, no calibration
