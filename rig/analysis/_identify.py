@@ -69,6 +69,7 @@ class Identification:
     slider_crank: object | None = None
     sigma_deg: dict[str, float] = field(default_factory=dict)    # residual RMS per channel
     singular_values: list[float] = field(default_factory=list)
+    weakest_directions: list[dict] = field(default_factory=list)   # SVD: least determined variable combinations
     frames_used: dict[str, int] = field(default_factory=dict)
     cost: float = math.nan
     nfev: int = 0
@@ -83,6 +84,7 @@ class Identification:
             "held_by_prior": [k for k, v in self.variables.items() if not v["identified"]],
             "residual_sigma_deg": self.sigma_deg,
             "data_singular_values": self.singular_values,
+            "weakest_directions": self.weakest_directions,
             "frames_used": self.frames_used,
             "design": self.design.to_json() if self.design else None,
             "actuator_geometry": self.slider_crank.to_json() if self.slider_crank else None,
@@ -241,7 +243,15 @@ def identify(df: pd.DataFrame, design: Design, geometry, engaged: dict[int, np.n
         cov_z = np.linalg.inv(J.T @ J)
     except np.linalg.LinAlgError:
         cov_z = np.linalg.pinv(J.T @ J)
-    svals = np.linalg.svd(jd, compute_uv=False).tolist() if n_data else []
+    svals, weak = [], []
+    if n_data:
+        _, sv, vt = np.linalg.svd(jd, full_matrices=False)
+        svals = sv.tolist()
+        # The least determined combinations of (scaled) variables: what these data cannot separate.
+        for i in np.argsort(sv)[:3]:
+            order = np.argsort(-np.abs(vt[i]))[:4]
+            weak.append({"singular_value": float(sv[i]),
+                         "combination": {fit[k]: round(float(vt[i, k]), 3) for k in order}})
     values = unpack(p)
     variables = {}
     for i, k in enumerate(fit):
@@ -261,5 +271,5 @@ def identify(df: pd.DataFrame, design: Design, geometry, engaged: dict[int, np.n
     frames_used["residual_correlation"] = corr
     frames_used["variance_inflation"] = float(inflation[0])
     return Identification(bool(res.success), str(res.message), variables, d, sc,
-                          {f"theta{j}": float(v) for j, v in zip(channels, sigma)}, svals, frames_used,
+                          {f"theta{j}": float(v) for j, v in zip(channels, sigma)}, svals, weak, frames_used,
                           float(res.cost), int(nfev))
