@@ -194,3 +194,23 @@ def test_live_mode_with_a_camera_that_does_not_open_fails_cleanly(tmp_path):
     line = _one_line_error(rig("calibrate", "--camera", tmp_path / "none_%03d.png", *BOARD_ARGS,
                                "--out", tmp_path / "x.json", check=False))
     assert "cannot open" in line
+
+
+def test_plane_from_reference_markers_on_the_stand(calibrated, camera, tmp_path):
+    from rig.sim._boards import render_texture, reference_texture
+    refs = {1: (0.0, 0.0), 2: (90.0, 0.0), 3: (0.0, 60.0), 4: (90.0, 60.0)}
+    csv = tmp_path / "refs.csv"
+    csv.write_text("id,x_mm,y_mm\n" + "".join(f"{k},{x},{y}\n" for k, (x, y) in refs.items()))
+    rvec, tvec = board_pose(camera, make_board("chessboard", "9x6", 12.0), (400, 250), 8.0, 10.0, 5.0, fill=0.5)
+    img = tmp_path / "stand.png"
+    cv2.imwrite(str(img), render_texture(camera, reference_texture(refs, 12.0, "DICT_4X4_50"), rvec, tvec,
+                                         blur_px=0.7))
+    out = tmp_path / "rig.json"
+    report = json.loads(rig("calibrate", "plane", "--image", img, "--intrinsics", calibrated[1], "--references", csv,
+                            "--out", out, "--json").stdout)
+    assert report["board_points"] == 4
+    cal = load_calibration(out)
+    px = camera.project(np.array([[30.0, 20.0, 0.0], [60.0, 45.0, 0.0]]), rvec, tvec)
+    assert np.allclose(cal.pixel_to_plane(px), [[30, 20], [60, 45]], atol=0.1)
+    assert "not both" in _one_line_error(rig("calibrate", "plane", "--image", img, "--intrinsics", calibrated[1],
+                                             "--references", csv, *BOARD_ARGS, "--out", out, check=False))

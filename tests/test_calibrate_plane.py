@@ -123,3 +123,37 @@ def test_an_image_of_another_size_or_without_the_board_is_refused(camera, intrin
         calibrate_plane(np.zeros((480, 640), np.uint8), intrinsics, board, (0, 0), 0, source="small.png")
     with pytest.raises(CalibrationError, match="blank.png: no 9x6 chessboard found"):
         calibrate_plane(np.full((600, 960), 200, np.uint8), intrinsics, board, (0, 0), 0, source="blank.png")
+
+
+REFERENCES = {3: (-20.0, -25.0), 7: (110.0, -25.0), 11: (-20.0, 70.0), 15: (115.0, 72.0), 21: (45.0, 90.0)}
+
+
+@pytest.mark.parametrize("tilt", [(0.0, 0.0, 0.0), (18.0, -12.0, 15.0)])
+def test_fixed_reference_markers_on_the_stand_give_the_plane_within_a_tenth_of_a_millimetre(tilt, camera, intrinsics):
+    from rig.sim._boards import render_texture, reference_texture
+    from rig.vision._calibrate_plane import calibrate_plane_from_references
+    tex = reference_texture(REFERENCES, 14.0, "DICT_4X4_50")
+    # Pose the stand like a board: its (0, 0) is J1 in the model frame.
+    plane_board = make_board("chessboard", "9x6", 16.0)            # only to pick a pose that fits the image
+    rvec, tvec = board_pose(camera, plane_board, (480, 330), *tilt, fill=0.5)
+    image = render_texture(camera, tex, rvec, tvec, blur_px=0.7)
+    cal, report = calibrate_plane_from_references(image, intrinsics, REFERENCES, "DICT_4X4_50")
+    truth = Calibration(camera.camera_matrix, camera.dist_coeffs, camera.image_size, plane=PlanePose(rvec, tvec))
+    err = np.linalg.norm(cal.pixel_to_plane(truth.plane_to_pixel(PROBE_MM)) - PROBE_MM, axis=1)
+    print(f"references tilt {tilt}: max {err.max():.4f} mm, rms {report['rms_px']:.3f} px")
+    assert err.max() < 0.1 and report["board_points"] == 5 and "missing_references" not in report
+
+
+def test_reference_files_and_too_few_markers_fail_with_one_clear_error(camera, intrinsics, tmp_path):
+    from rig.vision._calibrate_plane import calibrate_plane_from_references, load_references
+    f = tmp_path / "refs.csv"
+    f.write_text("id,x_mm,y_mm\n# corners of the stand\n3,-20,-25\n7,110,-25\n11,-20,70\n15,115,72\n")
+    assert load_references(f) == {3: (-20.0, -25.0), 7: (110.0, -25.0), 11: (-20.0, 70.0), 15: (115.0, 72.0)}
+    f.write_text("3,0,0\n7,oops,1\n")
+    with pytest.raises(CalibrationError, match=r"refs.csv:2: .* is not 'id,x_mm,y_mm'"):
+        load_references(f)
+    f.write_text("3,0,0\n7,10,0\n")
+    with pytest.raises(CalibrationError, match="need at least 4"):
+        load_references(f)
+    with pytest.raises(CalibrationError, match=r"0 of the 5 reference markers found \(missing ids \[3, 7, 11, 15, 21\]"):
+        calibrate_plane_from_references(np.full((600, 960), 200, np.uint8), intrinsics, REFERENCES)

@@ -162,6 +162,8 @@ def plane(
     marker: Optional[float] = typer.Option(None, "--marker", help=MARKER_HELP),
     dictionary: Optional[str] = typer.Option(None, "--dictionary", help="ArUco dictionary (ChArUco)"),
     legacy: bool = typer.Option(False, "--legacy", help="legacy ChArUco layout"),
+    references: Optional[Path] = typer.Option(None, "--references", help="instead of a board: CSV id,x_mm,y_mm of "
+                                              "ArUco markers fixed on the stand (centres; --dictionary)"),
     origin_x: float = typer.Option(0.0, "--origin-x", help="J1's x in board coordinates (mm)"),
     origin_y: float = typer.Option(0.0, "--origin-y", help="J1's y in board coordinates (mm)"),
     angle: float = typer.Option(0.0, "--angle", help="model x axis (straight finger) from board x towards y, deg"),
@@ -171,22 +173,32 @@ def plane(
     preview: Optional[Path] = typer.Option(None, "--preview", help="write the image with the model axes drawn"),
     json_out: bool = typer.Option(False, "--json", help="one JSON object on stdout"),
 ) -> None:
-    """Linkage-plane pose (mm frame at J1, model axes) from one board image; needs the intrinsics."""
+    """Linkage-plane pose (mm frame at J1, model axes) from one image of a board in the plane, or of reference
+    markers fixed on the stand (--references); needs the intrinsics."""
     import cv2
 
     from rig.vision._board import board_from_dict
-    from rig.vision._calibrate_plane import calibrate_plane, draw_plane_axes
-    from rig.vision._calibration_file import load_calibration
+    from rig.vision._calibrate_plane import (calibrate_plane, calibrate_plane_from_references, draw_plane_axes,
+                                             load_references)
     from rig.vision._calibrate_uncertainty import marker_uncertainty
+    from rig.vision._calibration_file import load_calibration
     cal = load_calibration(intrinsics)
-    if pattern is None and size is None and square is None and cal.board:
-        board = board_from_dict(cal.board)
-    else:
-        board = _board(pattern, size, square, marker, dictionary, legacy)
     img = cv2.imread(str(image), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise CalibrationError(f"--image {image}: cannot read it (missing, corrupt or not an image)")
-    result, report = calibrate_plane(img, cal, board, (origin_x, origin_y), angle, flip_y, height, str(image))
+    placement = dict(origin_mm=(origin_x, origin_y), angle_deg=angle, flip_y=flip_y, height_mm=height,
+                     source=str(image))
+    if references is not None:
+        if pattern or size or square:
+            raise CalibrationError("give either --references or a board (--pattern/--size/--square), not both")
+        result, report = calibrate_plane_from_references(img, cal, load_references(references),
+                                                         dictionary or "DICT_4X4_50", **placement)
+    else:
+        if pattern is None and size is None and square is None and cal.board:
+            board = board_from_dict(cal.board)
+        else:
+            board = _board(pattern, size, square, marker, dictionary, legacy)
+        result, report = calibrate_plane(img, cal, board, **placement)
     std = (cal.quality or {}).get("std")
     if std:
         result.quality["uncertainty"] = report["uncertainty"] = marker_uncertainty(result, std)
@@ -198,7 +210,7 @@ def plane(
     if json_out:
         emit_json(report)
         return
-    typer.echo(f"wrote {path}: plane RMS {report['rms_px']:.3f} px from {report['board_points']} board points, "
+    typer.echo(f"wrote {path}: plane RMS {report['rms_px']:.3f} px from {report['board_points']} points, "
                f"{report['distance_mm']:.0f} mm away, tilted {report['tilt_deg']:.1f} deg, "
                f"{report['mm_per_px']:.3f} mm/px")
     typer.echo(f"  J1 at pixel ({report['j1_px'][0]:.1f}, {report['j1_px'][1]:.1f}); +10 mm along the finger at "

@@ -77,18 +77,28 @@ def render_board(camera: SimCamera, board: Board, rvec, tvec, *, noise_sigma: fl
 
     ``occluders``: polygons (K, 2) in image pixels painted over the board (a hand, a clamp).
     """
-    R = cv2.Rodrigues(np.asarray(rvec, float).reshape(3, 1))[0]
-    t = np.asarray(tvec, float).reshape(3)
-    H = np.column_stack([R[:, 0], R[:, 1], t])            # board (x, y, 1) → normalized image (homogeneous)
-    Hinv = np.linalg.inv(H)
-    ss = camera.supersample
     if texture_px_per_mm is None:
         # Texels about half a supersample at the nearest point of the board: bilinear lookup then stays smooth.
-        corners = np.array([[x, y, 0] for x in board.extent_mm()[::2] for y in board.extent_mm()[1::2]])
-        z_min = max(1.0, float(np.min((corners @ R.T + t)[:, 2])))
-        ppm = float(np.clip(1.6 * ss * camera.camera_matrix[0, 0] / z_min, 2.0, 16.0))
+        R = cv2.Rodrigues(np.asarray(rvec, float).reshape(3, 1))[0]
+        x0, y0, x1, y1 = board.extent_mm()
+        corners = np.array([[x, y, 0] for x in (x0, x1) for y in (y0, y1)])
+        z_min = max(1.0, float(np.min((corners @ R.T + np.asarray(tvec, float).reshape(3))[:, 2])))
+        ppm = float(np.clip(1.6 * camera.supersample * camera.camera_matrix[0, 0] / z_min, 2.0, 16.0))
         texture_px_per_mm = 2.0 ** (np.ceil(2 * np.log2(ppm)) / 2)     # a few scales only: textures are cached
     tex, paper = _texture(board, texture_px_per_mm)
+    return render_texture(camera, tex, rvec, tvec, noise_sigma=noise_sigma, blur_px=blur_px, occluders=occluders,
+                          seed=seed, paper=paper)
+
+
+def render_texture(camera: SimCamera, tex: BoardTexture, rvec, tvec, *, noise_sigma: float = 0.0,
+                   blur_px: float = 0.0, occluders=(), seed: int | None = None,
+                   paper: np.ndarray | None = None) -> np.ndarray:
+    """Gray uint8 image of any planar texture (e.g. reference markers on a stand) at pose (rvec, tvec)."""
+    if paper is None:
+        paper = (DARK + (LIGHT - DARK) / 255.0 * tex.image.astype(np.float32)).astype(np.float32)
+    R = cv2.Rodrigues(np.asarray(rvec, float).reshape(3, 1))[0]
+    t = np.asarray(tvec, float).reshape(3)
+    Hinv = np.linalg.inv(np.column_stack([R[:, 0], R[:, 1], t]))   # normalized image → plane (x, y, 1)
     n = camera.rays()
     # Texture pixel = T · Hinv · ray, one projective map applied in C to every supersample.
     T = np.array([[tex.px_per_mm, 0, tex.origin_px[0]], [0, tex.px_per_mm, tex.origin_px[1]], [0, 0, 1.0]])
@@ -108,6 +118,27 @@ def render_board(camera: SimCamera, board: Board, rvec, tvec, *, noise_sigma: fl
     if noise_sigma > 0:
         img = img + np.random.default_rng(seed).normal(0.0, noise_sigma, img.shape)
     return np.clip(img + 0.5, 0, 255).astype(np.uint8)
+
+
+def reference_texture(markers_mm: dict[int, tuple[float, float]], side_mm: float, dictionary: str,
+                      px_per_mm: float = 8.0, margin_mm: float = 15.0) -> BoardTexture:
+    """A stand with ArUco reference markers (axis-aligned) centred at ``markers_mm`` (plane mm)."""
+    from rig.vision._board import _dictionary
+    pts = np.array(list(markers_mm.values()), float)
+    lo = pts.min(axis=0) - side_mm / 2 - margin_mm
+    hi = pts.max(axis=0) + side_mm / 2 + margin_mm
+    w, h = (np.ceil((hi - lo) * px_per_mm)).astype(int)
+    img = np.full((h, w), 255, np.uint8)
+    d = _dictionary(dictionary)
+    origin = -lo * px_per_mm - 0.5                    # texture pixel coordinates of plane (0, 0)
+    n = 8 * int(np.ceil(side_mm * px_per_mm))          # the marker drawn finely, then placed at its exact spot
+    s = side_mm * px_per_mm / n
+    for marker_id, (x, y) in markers_mm.items():
+        tile = cv2.aruco.generateImageMarker(d, int(marker_id), n)
+        c = origin + np.array([x, y]) * px_per_mm
+        M = np.array([[s, 0, c[0] - s * (n - 1) / 2], [0, s, c[1] - s * (n - 1) / 2]])
+        cv2.warpAffine(tile, M, (w, h), dst=img, flags=cv2.INTER_AREA, borderMode=cv2.BORDER_TRANSPARENT)
+    return BoardTexture(img, float(px_per_mm), origin, side_mm)
 
 
 def _rot(axis: str, deg: float) -> np.ndarray:

@@ -85,18 +85,27 @@ def calibrate_plane(image: np.ndarray, calibration: Calibration, board: Board, o
                         "flip_y": bool(flip_y), "height_mm": float(height_mm),
                         "board_rvec": rvec_b.tolist(), "board_tvec": tvec_b.tolist()}
     out = replace(calibration, plane=PlanePose(rvec, tvec, rms), quality=quality)
+    return out, _plane_report(out, rms, len(det.ids))
+
+
+def _plane_report(out: Calibration, rms: float, n_points: int, missing=None) -> dict:
     origin_px, x_px, y_px = out.plane_to_pixel([[0, 0], [10, 0], [0, 10]])
-    normal = cv2.Rodrigues(rvec)[0][:, 2]
-    report = {"rms_px": rms, "board_points": int(len(det.ids)), "plane_rvec": rvec.tolist(),
+    normal = out.plane.R[:, 2]
+    tvec = np.asarray(out.plane.tvec, float)
+    report = {"rms_px": rms, "board_points": n_points, "plane_rvec": np.asarray(out.plane.rvec).tolist(),
               "plane_tvec_mm": tvec.tolist(), "distance_mm": float(np.linalg.norm(tvec)),
               "tilt_deg": float(np.degrees(np.arccos(min(1.0, abs(normal[2]))))),
               "mm_per_px": out.mm_per_px(), "j1_px": origin_px.tolist(), "x_axis_10mm_px": x_px.tolist(),
               "y_axis_10mm_px": y_px.tolist(), "warnings": []}
+    if missing:
+        report["missing_references"] = missing
+        report["warnings"].append(f"reference markers {missing} not found")
     if rms > WARN_PLANE_RMS_PX:
-        report["warnings"].append(f"plane RMS {rms:.2f} px > {WARN_PLANE_RMS_PX} px: is the board flat and sharp, "
+        report["warnings"].append(f"plane RMS {rms:.2f} px > {WARN_PLANE_RMS_PX} px: is the target flat and sharp, "
                                   f"and are the intrinsics from this camera at this focus?")
-    quality["plane"]["warnings"] = report["warnings"]
-    return out, report
+    out.quality["plane"]["warnings"] = report["warnings"]
+    return report
+
 
 
 def draw_plane_axes(image: np.ndarray, calibration: Calibration, length_mm: float = 30.0) -> np.ndarray:
@@ -109,3 +118,79 @@ def draw_plane_axes(image: np.ndarray, calibration: Calibration, length_mm: floa
     cv2.circle(vis, p(o), 5, (255, 0, 0), 2, cv2.LINE_AA)
     cv2.putText(vis, "J1", (p(o)[0] + 6, p(o)[1] - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 0, 0), 1, cv2.LINE_AA)
     return vis
+
+
+# -- fixed reference markers on the stand ------------------------------------------------------------------------
+def load_references(path) -> dict[int, tuple[float, float]]:
+    """Reference-marker file: CSV lines ``id,x_mm,y_mm`` (a header line and # comments allowed)."""
+    from pathlib import Path
+    path = Path(path)
+    try:
+        lines = path.read_text().splitlines()
+    except OSError as exc:
+        raise CalibrationError(f"--references {path}: cannot read ({exc.strerror})") from None
+    refs: dict[int, tuple[float, float]] = {}
+    for n, line in enumerate(lines, 1):
+        line = line.split("#", 1)[0].strip()
+        if not line or line.lower().startswith("id"):
+            continue
+        parts = [p.strip() for p in line.split(",")]
+        try:
+            marker_id, x, y = int(parts[0]), float(parts[1]), float(parts[2])
+        except (ValueError, IndexError):
+            raise CalibrationError(f"--references {path}:{n}: {line!r} is not 'id,x_mm,y_mm'") from None
+        if marker_id in refs:
+            raise CalibrationError(f"--references {path}:{n}: marker id {marker_id} appears twice")
+        refs[marker_id] = (x, y)
+    if len(refs) < 4:
+        raise CalibrationError(f"--references {path}: {len(refs)} marker(s), need at least 4 not on one line")
+    return refs
+
+
+def marker_centres_px(calibration: Calibration, corners) -> np.ndarray:
+    """Image of each square marker's centre: where its diagonals cross, found in undistorted coordinates (the
+    crossing is preserved by perspective, the corners' mean is not)."""
+    c = np.asarray(corners, np.float64).reshape(-1, 4, 2)
+    n = calibration.undistort_normalized(c.reshape(-1, 2)).reshape(-1, 4, 2)
+    h = lambda p: np.column_stack([p, np.ones(len(p))])  # noqa: E731
+    centre = np.cross(np.cross(h(n[:, 0]), h(n[:, 2])), np.cross(h(n[:, 1]), h(n[:, 3])))
+    rays = np.column_stack([centre[:, :2] / centre[:, 2:3], np.ones(len(centre))])
+    px, _ = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), calibration.camera_matrix, calibration.dist_coeffs)
+    return px.reshape(-1, 2)
+
+
+def calibrate_plane_from_references(image: np.ndarray, calibration: Calibration,
+                                    references: dict[int, tuple[float, float]], dictionary: str = "DICT_4X4_50",
+                                    origin_mm=(0.0, 0.0), angle_deg: float = 0.0, flip_y: bool = False,
+                                    height_mm: float = 0.0, source: str = "image") -> tuple[Calibration, dict]:
+    """Plane pose from ArUco markers fixed to the stand at known plane positions (their centres, in mm).
+
+    ``references`` are in stand coordinates; ``origin_mm``/``angle_deg``/``flip_y``/``height_mm`` place the model
+    frame in them exactly as for a board (all zero: the references are already in the model frame)."""
+    from rig.vision._board import _dictionary, to_gray
+    h, w = image.shape[:2]
+    if (w, h) != tuple(calibration.image_size):
+        raise CalibrationError(f"{source}: image is {w}x{h} but the intrinsics are for "
+                               f"{calibration.image_size[0]}x{calibration.image_size[1]}; use the same camera mode")
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    corners, ids, _rejected = cv2.aruco.ArucoDetector(_dictionary(dictionary), params).detectMarkers(to_gray(image))
+    ids = [] if ids is None else ids.reshape(-1).tolist()
+    found = [(i, c) for i, c in zip(ids, corners) if i in references]
+    missing = sorted(set(references) - {i for i, _ in found})
+    if len(found) < 4:
+        raise CalibrationError(f"{source}: {len(found)} of the {len(references)} reference markers found "
+                               f"(missing ids {missing}); need 4. Check --dictionary {dictionary} and the lighting")
+    mm = np.array([references[i] for i, _ in found], float)
+    if np.linalg.matrix_rank(mm - mm.mean(axis=0), tol=1.0) < 2:
+        raise CalibrationError(f"{source}: the reference markers found lie on one line; uncover more of them")
+    centres = marker_centres_px(calibration, np.array([c.reshape(4, 2) for _, c in found]))
+    rvec_s, tvec_s, rms = board_pose(calibration, centres, np.column_stack([mm, np.zeros(len(mm))]))
+    rvec, tvec = plane_from_board(rvec_s, tvec_s, origin_mm, angle_deg, flip_y, height_mm)
+    quality = dict(calibration.quality)
+    quality["plane"] = {"image": source, "references": {str(k): list(v) for k, v in references.items()},
+                        "found": [i for i, _ in found], "missing": missing, "rms_px": rms,
+                        "origin_mm": list(map(float, origin_mm)), "angle_deg": float(angle_deg),
+                        "flip_y": bool(flip_y), "height_mm": float(height_mm)}
+    out = replace(calibration, plane=PlanePose(rvec, tvec, rms), quality=quality)
+    return out, _plane_report(out, rms, len(found), missing)
