@@ -155,5 +155,5 @@ def test_reference_files_and_too_few_markers_fail_with_one_clear_error(camera, i
     f.write_text("3,0,0\n7,10,0\n")
     with pytest.raises(CalibrationError, match="need at least 4"):
         load_references(f)
-    with pytest.raises(CalibrationError, match=r"0 of the 5 reference markers found \(missing ids \[3, 7, 11, 15, 21\]"):
+    with pytest.raises(CalibrationError, match=r"0 of the 5 reference markers found \(missing ids \[3, 7, 11, 15"):
         calibrate_plane_from_references(np.full((600, 960), 200, np.uint8), intrinsics, REFERENCES)

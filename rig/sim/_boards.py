@@ -123,13 +123,13 @@ def render_texture(camera: SimCamera, tex: BoardTexture, rvec, tvec, *, noise_si
 def reference_texture(markers_mm: dict[int, tuple[float, float]], side_mm: float, dictionary: str,
                       px_per_mm: float = 8.0, margin_mm: float = 15.0) -> BoardTexture:
     """A stand with ArUco reference markers (axis-aligned) centred at ``markers_mm`` (plane mm)."""
-    from rig.vision._board import _dictionary
+    from rig.vision._board import aruco_dictionary
     pts = np.array(list(markers_mm.values()), float)
     lo = pts.min(axis=0) - side_mm / 2 - margin_mm
     hi = pts.max(axis=0) + side_mm / 2 + margin_mm
     w, h = (np.ceil((hi - lo) * px_per_mm)).astype(int)
     img = np.full((h, w), 255, np.uint8)
-    d = _dictionary(dictionary)
+    d = aruco_dictionary(dictionary)
     origin = -lo * px_per_mm - 0.5                    # texture pixel coordinates of plane (0, 0)
     n = 8 * int(np.ceil(side_mm * px_per_mm))          # the marker drawn finely, then placed at its exact spot
     s = side_mm * px_per_mm / n

@@ -9,8 +9,10 @@ Patterns and their ``size`` (COLSxROWS), as OpenCV counts them:
   sits at ((2j + i mod 2)·square, i·square), so neighbours in a row are 2·square apart.
   For both circle grids ``marker`` (optional) is the circle diameter; it enables the perspective-bias correction.
 
-Board coordinates are mm in the board plane (z = 0), origin at the first point OpenCV reports (the first inner
-corner of a chessboard or ChArUco board; the first circle of a grid), x along a row, y down the columns.
+Board coordinates are mm in the board plane (z = 0), x along a row, y down the columns, origin at: the inner
+corner of the top-left (black) square of a chessboard; the outer top-left corner of a ChArUco board (OpenCV's
+frame: its first inner corner is at (square, square)); the first circle of a grid. Detections are reordered to this
+frame (see ``BoardDetector._canonical_order``) wherever the pattern allows it (``Board.orientation_unique``).
 """
 
 from __future__ import annotations
@@ -54,8 +56,8 @@ class Board:
                                        f"{self.square_mm!r} mm for a ChArUco board")
             if self.dictionary is None:
                 object.__setattr__(self, "dictionary", DEFAULT_DICTIONARY)
-            _dictionary(self.dictionary)     # validate the name now
-            if self.cols * self.rows // 2 > _dictionary(self.dictionary).bytesList.shape[0]:
+            aruco_dictionary(self.dictionary)     # validate the name now
+            if self.cols * self.rows // 2 > aruco_dictionary(self.dictionary).bytesList.shape[0]:
                 raise CalibrationError(f"dictionary {self.dictionary} has too few markers for a "
                                        f"{self.cols}x{self.rows} ChArUco board; use a larger one (e.g. DICT_5X5_250)")
         elif self.marker_mm is not None and not 0 < self.marker_mm < self._neighbour_mm():
@@ -126,12 +128,13 @@ class Board:
     # -- OpenCV objects ------------------------------------------------------------------------------------
     def charuco(self) -> cv2.aruco.CharucoBoard:
         board = cv2.aruco.CharucoBoard((self.cols, self.rows), float(self.square_mm), float(self.marker_mm),
-                                       _dictionary(self.dictionary))
+                                       aruco_dictionary(self.dictionary))
         board.setLegacyPattern(bool(self.legacy))
         return board
 
 
-def _dictionary(name: str):
+def aruco_dictionary(name: str):
+    """OpenCV's predefined ArUco dictionary by name ("DICT_5X5_100" or "5X5_100")."""
     key = name.upper()
     if not key.startswith("DICT_"):
         key = "DICT_" + key
@@ -233,11 +236,12 @@ class BoardDetector:
         self.min_charuco_corners = min_charuco_corners
         self._all = board.object_points()
         if board.pattern == "charuco":
+            self._charuco_board = board.charuco()
             params = cv2.aruco.CharucoParameters()
             params.minMarkers = 1
             det = cv2.aruco.DetectorParameters()
             det.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-            self._charuco = cv2.aruco.CharucoDetector(board.charuco(), params, det)
+            self._charuco = cv2.aruco.CharucoDetector(self._charuco_board, params, det)
 
     def detect(self, image: np.ndarray) -> Detection | None:
         """The board in ``image`` (gray or BGR), or None when it is not there (or too little of it, ChArUco)."""
@@ -316,7 +320,7 @@ class BoardDetector:
         if ids is None or len(ids) < self.min_charuco_corners:
             return None
         ids = ids.reshape(-1).astype(int)
-        if self.board.charuco().checkCharucoCornersCollinear(ids):
+        if self._charuco_board.checkCharucoCornersCollinear(ids):
             return None
         # The window must stay clear of the markers: they sit (square - marker) / 2 from each corner.
         reach = 0.8 * (self.board.square_mm - self.board.marker_mm) / (2 * self.board.square_mm)

@@ -30,6 +30,7 @@ WARN_MIN_COVERAGE = 0.6
 WARN_MIN_TILT_DEG = 20.0
 OUTLIER_FACTOR = 3.0
 OUTLIER_FLOOR_PX = 0.2                     # never call a view an outlier below this per-view RMS
+MAX_OUTLIER_ROUNDS = 3
 
 
 @dataclass
@@ -128,8 +129,10 @@ def calibrate_views(board: Board, views: list[View], image_size, *, flags: int =
     if len(views) < min_views:
         raise CalibrationError(f"{len(views)} usable view(s){' in ' + source if source else ''}, need at least "
                                f"{min_views}; take more images of the board ({len(rejected)} rejected)")
-    for _ in range(3):
+    for round_ in range(MAX_OUTLIER_ROUNDS + 1):     # every round ends with a solve on the views kept
         rms, K, dist, rvecs, tvecs, std_in, per_view = _solve(views, image_size, flags)
+        if round_ == MAX_OUTLIER_ROUNDS:
+            break
         limit = max(OUTLIER_FACTOR * float(np.median(per_view)), OUTLIER_FLOOR_PX)
         bad = [i for i in np.argsort(-per_view) if per_view[i] > limit]
         bad = bad[:max(0, len(views) - min_views)]

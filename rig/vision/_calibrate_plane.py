@@ -1,4 +1,4 @@
-"""Linkage-plane pose from one image of a board laid in the linkage plane.
+"""Linkage-plane pose from one image of a board laid in the linkage plane (or of ArUco markers fixed on the stand).
 
 solvePnP gives the board pose (board mm → camera). The user says where J1 sits in board coordinates
 (``origin_mm``) and at which angle the model's x axis (along the straight finger) lies from the board's x axis,
@@ -167,14 +167,15 @@ def calibrate_plane_from_references(image: np.ndarray, calibration: Calibration,
 
     ``references`` are in stand coordinates; ``origin_mm``/``angle_deg``/``flip_y``/``height_mm`` place the model
     frame in them exactly as for a board (all zero: the references are already in the model frame)."""
-    from rig.vision._board import _dictionary, to_gray
+    from rig.vision._board import aruco_dictionary, to_gray
     h, w = image.shape[:2]
     if (w, h) != tuple(calibration.image_size):
         raise CalibrationError(f"{source}: image is {w}x{h} but the intrinsics are for "
                                f"{calibration.image_size[0]}x{calibration.image_size[1]}; use the same camera mode")
     params = cv2.aruco.DetectorParameters()
     params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-    corners, ids, _rejected = cv2.aruco.ArucoDetector(_dictionary(dictionary), params).detectMarkers(to_gray(image))
+    detector = cv2.aruco.ArucoDetector(aruco_dictionary(dictionary), params)
+    corners, ids, _rejected = detector.detectMarkers(to_gray(image))
     ids = [] if ids is None else ids.reshape(-1).tolist()
     found = [(i, c) for i, c in zip(ids, corners) if i in references]
     missing = sorted(set(references) - {i for i, _ in found})
