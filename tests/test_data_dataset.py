@@ -85,7 +85,7 @@ def test_a_full_disk_is_reported_as_a_dataset_error_and_the_dataset_says_failed(
     w = DatasetWriter(tmp_path / "ds", {}, write_bytes=write_bytes, image_workers=1)
     for i in range(6):
         w.add_frame(_row(i), _image(i))
-    w._pool.shutdown(wait=True)  # let the background writes finish before we ask
+    w.sync()  # let the background writes finish before we ask
     with pytest.raises(DatasetError, match="no space left on device"):
         w.raise_if_failed()
     manifest = w.close("aborted", "stopped")
@@ -100,6 +100,7 @@ def test_a_corrupt_part_file_is_skipped_and_listed_in_problems(tmp_path):
     w = DatasetWriter(tmp_path / "ds", {}, flush_rows=3)
     for i in range(9):
         w.add_frame(_row(i), None)
+    w.sync()
     part = tmp_path / "ds" / "tables" / "frames" / "part-000001.parquet"
     part.write_bytes(part.read_bytes()[:40])
     ds = open_dataset(tmp_path / "ds")
@@ -154,3 +155,11 @@ def test_the_rerun_recording_holds_the_rig_entity_paths(tmp_path):
     paths = {c.entity_path for c in RrdReader(path).stream()}
     assert {"/rig/camera/image", "/rig/camera/markers", "/model/linkage", "/rig/angles/theta1/measured",
             "/rig/actuator/position", "/rig/events"} <= paths
+
+
+def test_frames_can_be_stored_as_bmp_and_read_back_losslessly(tmp_path):
+    w = DatasetWriter(tmp_path / "ds", {}, frame_format="bmp")
+    w.add_frame(_row(0), _image(0))
+    w.close("complete")
+    ds = open_dataset(tmp_path / "ds")
+    assert ds.frames.loc[0, "image"] == "frames/000000.bmp" and np.array_equal(ds.read_image(0), _image(0))

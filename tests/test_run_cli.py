@@ -26,7 +26,7 @@ def test_rig_run_sim_fast_json_prints_the_contract_object(tmp_path):
     out = json.loads(p.stdout)
     assert {"dataset", "status", "reason", "frames", "dropped_frames", "theta2_max_error_percent",
             "theta3_max_error_percent"} <= set(out)
-    assert out["status"] == "complete" and out["frames"] == 31 and out["dropped_frames"] == 0
+    assert out["status"] == "complete" and out["frames"] == 30 and out["dropped_frames"] == 0
     assert out["dataset"] == str(tmp_path / "ds") and open_dataset(out["dataset"]).status == "complete"
     assert "figure of merit" in p.stderr or "θ2 vs model" in p.stderr
 

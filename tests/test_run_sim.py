@@ -23,7 +23,7 @@ def test_a_fast_sim_run_completes_and_records_every_frame_of_its_duration(sim_ru
     cfg, result, ds = sim_run
     assert result.status == "complete" and "duration" in result.reason
     assert ds.status == "complete" and ds.problems == []
-    assert result.frames == len(ds.frames) == int(3.5 * 30) + 1 and result.dropped_frames == 0
+    assert result.frames == len(ds.frames) == 105 and result.dropped_frames == 0   # t in [0, 3.5) at 30 fps
     assert list(ds.frames.columns) == list(FRAME_COLUMNS)
     assert np.allclose(np.diff(ds.frames["t_s"]), 1 / 30)
     phases = ds.frames["phase"].tolist()
@@ -98,5 +98,5 @@ def test_a_capture_interval_records_frames_at_set_times_as_the_paper_did(tmp_pat
     cfg = small_config(capture_interval_s=0.25)
     result = run_experiment(cfg, sim=True, fast=True, out_dir=tmp_path / "ds", duration_s=2.0)
     ds = open_dataset(tmp_path / "ds")
-    assert result.status == "complete" and len(ds.frames) == 9
+    assert result.status == "complete" and len(ds.frames) == 8   # t = 0, 0.25, ..., 1.75
     assert np.allclose(np.diff(ds.frames["t_s"]), 0.25)

@@ -98,7 +98,8 @@ class DatasetWriter:
     running, :meth:`raise_if_failed` to learn about a failed background write, and :meth:`close` exactly once."""
 
     def __init__(self, path: str | Path, manifest: dict, *, flush_rows: int = 600, flush_interval_s: float = 1.0,
-                 png_compression: int = 0, image_workers: int = 2, max_pending_images: int = 240,
+                 png_compression: int = 0, frame_format: str = "png", image_workers: int = 2,
+                 max_pending_images: int = 240,
                  write_bytes=atomic_write_bytes) -> None:
         self.path = Path(path)
         if self.path.exists() and any(self.path.iterdir()):
@@ -114,6 +115,12 @@ class DatasetWriter:
         if png_compression == 0:
             import cv2
             self._png_params += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
+        if frame_format not in ("png", "bmp"):
+            raise DatasetError(f"frame format {frame_format!r} must be 'png' or 'bmp'")
+        # BMP: as lossless and as big as PNG level 0, ~4x cheaper to encode, but no CRC to catch corruption
+        self._ext = f".{frame_format}"
+        if frame_format == "bmp":
+            self._png_params = []
         self._pool = ThreadPoolExecutor(max_workers=max(1, image_workers), thread_name_prefix="rig-frames")
         # table parts are encoded and written in order by one more thread, off the acquisition loop
         self._table_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rig-tables")
@@ -139,7 +146,7 @@ class DatasetWriter:
         """Queue the frame image for lossless encoding (off this thread) and buffer its table row."""
         self._check_open()
         if image is not None:
-            rel = f"{FRAMES_DIR}/{int(row['frame']):06d}.png"
+            rel = f"{FRAMES_DIR}/{int(row['frame']):06d}{self._ext}"
             row = {**row, "image": rel}
             self._prune(block=len(self._pending) >= self._max_pending)
             self._pending.append(self._pool.submit(self._encode_and_write, self.path / rel, image))
@@ -238,7 +245,7 @@ class DatasetWriter:
 
     def _encode_and_write(self, path: Path, image: np.ndarray) -> None:
         import cv2
-        ok, buf = cv2.imencode(".png", image, self._png_params)
+        ok, buf = cv2.imencode(self._ext, image, self._png_params)
         if not ok:
             raise DatasetError(f"cannot encode frame {path.name} (shape {image.shape})")
         self._write_bytes(path, memoryview(buf))   # bytes-like: no 2.7 MB copy per frame

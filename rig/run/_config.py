@@ -44,6 +44,7 @@ DEFAULTS: dict = {
         "duration_s": 10.0,                 # the run stops (complete) after this; --duration overrides
     },
     "recording": {
+        "frame_format": "png",              # png | bmp (same size as PNG level 0, 4x cheaper, no CRC)
         "png_compression": 0,               # 0: ~4 ms a 720p frame, 2.7 MB; 1-9: 30-130 ms, ~1.3 MB
         "image_workers": 2,
         "flush_interval_s": 1.0,
@@ -133,6 +134,9 @@ def config_from_dict(data: dict, source: str = "<config>") -> dict:
             if not (a["min_mm"] <= float(u) <= a["max_mm"]):
                 raise ConfigError(f"config: profile stroke {u!r} mm is outside the actuator limits "
                                   f"[{a['min_mm']}, {a['max_mm']}] mm")
+        if cfg["recording"]["frame_format"] not in ("png", "bmp"):
+            raise ConfigError(f"config: recording.frame_format = {cfg['recording']['frame_format']!r} must be "
+                              "'png' or 'bmp'")
         if not 0 <= int(cfg["recording"]["png_compression"]) <= 9:
             raise ConfigError(f"config: recording.png_compression = {cfg['recording']['png_compression']!r} must be 0..9")
         b = cfg["sim"]["backlash_deg"]

@@ -10,6 +10,7 @@ status (complete | aborted | failed) and the reason.
 
 from __future__ import annotations
 
+import bisect
 import math
 import os
 import platform
@@ -142,13 +143,16 @@ class Runner:
             "clock": getattr(self.clock, "source", type(self.clock).__name__),
             "truth": self.truth,
             "streams": {"frames": "tables/frames.parquet", "telemetry": "tables/telemetry.parquet",
-                        "events": "tables/events.parquet", "images": "frames/*.png", "recording": "recording.rrd"},
+                        "events": "tables/events.parquet",
+                        "images": f"frames/*.{self.config['recording']['frame_format']}",
+                        "recording": "recording.rrd"},
         }
 
     def run(self, plan) -> RunResult:
         rec = self.config["recording"]
         kw = {} if self.write_bytes is None else {"write_bytes": self.write_bytes}
         self.writer = DatasetWriter(self.out_dir, self._manifest(), png_compression=int(rec["png_compression"]),
+                                    frame_format=str(rec["frame_format"]),
                                     image_workers=int(rec["image_workers"]),
                                     flush_interval_s=float(rec["flush_interval_s"]), **kw)
         self.log = RunLog(path=self.out_dir / "recording.rrd", spawn=self.rerun_spawn,
@@ -200,6 +204,10 @@ class Runner:
         self._step, self._step_t0 = None, 0.0
         self._capture_interval, next_capture = 0.0, -math.inf
         self._phase, self._cycle, self._cmd_mm = "home", 0, math.nan
+        # (time, phase, cycle, commanded mm) at every step start: a frame is stamped with the step that was running
+        # when it was *captured* (a buffered or look-ahead camera delivers it later)
+        self._step_times: list[float] = [-math.inf]
+        self._step_states: list[tuple] = [("home", 0, math.nan)]
         if hasattr(self.camera, "idle"):
             self.camera.idle = self._service     # a camera waiting on a virtual clock keeps the rig serviced
         try:
@@ -222,7 +230,8 @@ class Runner:
                     next_capture = next_capture + self._capture_interval if math.isfinite(next_capture) \
                         else t_rel + self._capture_interval
                 t_proc = time.perf_counter()
-                self._record_frame(frame, t_rel, self._phase, self._cycle, self._cmd_mm)
+                phase, cycle, cmd_mm = self._step_states[bisect.bisect_right(self._step_times, frame.t_s) - 1]
+                self._record_frame(frame, t_rel, phase, cycle, cmd_mm)
                 self.processing_s.append(time.perf_counter() - t_proc)
                 self.writer.raise_if_failed()
         except _Finished as done:
@@ -253,6 +262,11 @@ class Runner:
                                     f"({step.phase} {step.cycle})")
             elif isinstance(step, Hold):
                 self._event("step", f"hold {step.duration_s:g} s ({step.phase} {step.cycle})")
+            if now > self._step_times[-1]:
+                self._step_times.append(now)
+                self._step_states.append((self._phase, self._cycle, self._cmd_mm))
+            else:   # several steps started at the same instant: the last one is what runs
+                self._step_states[-1] = (self._phase, self._cycle, self._cmd_mm)
         self._drain_actuator()
 
     def _step_done(self, step, elapsed_s: float) -> bool:

@@ -6,8 +6,11 @@ Like a real camera it exposes frames on its own schedule, whatever the reader do
   steps the linkage plant (backlash, as-built geometry), renders and queues the frame in a small buffer
   (``buffer_frames``, like a driver's ring of buffers); when the reader falls that far behind, new frames are
   dropped and counted;
-- on a VirtualClock (``rig run --sim --fast``) ``read()`` does the same synchronously: it advances the clock to the
-  next frame time, so nothing is ever dropped and runs are deterministic.
+- on a VirtualClock (``rig run --sim --fast``) ``read()`` advances the clock to each frame time itself, so nothing
+  is ever dropped and runs are deterministic. It looks one frame ahead: frame k+1 is exposed (clock advanced,
+  plant stepped) and rendered by a worker thread while the caller processes frame k (OpenCV drawing releases the
+  GIL, so rendering overlaps detection and recording). An exception raised by ``idle`` while advancing to frame
+  k+1 (the run's end, a stop request) is held and raised by the next ``read()``, so frame k is still delivered.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from __future__ import annotations
 import math
 import queue
 import threading
+from concurrent.futures import Future, ThreadPoolExecutor
 
 from rig.errors import DeviceUnavailable
 from rig.hardware._camera import CameraFrame, CameraSource
@@ -45,6 +49,9 @@ class SimCamera(CameraSource):
         self._stop = threading.Event()
         self._error: BaseException | None = None
         self._thread = None
+        self._render_pool: ThreadPoolExecutor | None = None
+        self._ahead: tuple[int, float, dict, Future] | None = None   # virtual clock: the next frame, rendering
+        self._held: BaseException | None = None
         if self.threaded:
             self._thread = threading.Thread(target=self._capture_loop, name="rig-sim-camera", daemon=True)
             self._thread.start()
@@ -60,6 +67,23 @@ class SimCamera(CameraSource):
         truth = {"stroke_mm": stroke_mm, "theta_deg": tuple(math.degrees(a) for a in (th1, th2, th3)),
                  "markers_px": frame.markers_px, "visible": frame.visible}
         return CameraFrame(image=frame.image, t_s=t_s, index=index, truth=truth)
+
+    def _expose_ahead(self):
+        """Advance the virtual clock to the next frame time (servicing the rig), step the plant, start rendering."""
+        t_due = self._t0 + self._next * self.period_s
+        while (now := self.clock.now()) < t_due:
+            self.clock.sleep(min(t_due - now, self.max_sleep_s))
+            if self.idle is not None and self.clock.now() < t_due:
+                self.idle()
+        stroke_mm = float(self.stroke_fn())
+        th = self.plant.step(stroke_mm)
+        if self._render_pool is None:
+            self._render_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rig-sim-render")
+        job = self._render_pool.submit(self.renderer.render, *th)
+        truth = {"stroke_mm": stroke_mm, "theta_deg": tuple(math.degrees(a) for a in th)}
+        index = self._next
+        self._next += 1
+        return index, t_due, truth, _Image(job, truth)
 
     def _capture_loop(self) -> None:
         try:
@@ -87,14 +111,16 @@ class SimCamera(CameraSource):
         if self.lost:
             raise DeviceUnavailable(f"{self.source}: the camera stopped delivering frames")
         if not self.threaded:
-            t_due = self._t0 + self._next * self.period_s
-            while (now := self.clock.now()) < t_due:
-                self.clock.sleep(min(t_due - now, self.max_sleep_s))
-                if self.idle is not None and self.clock.now() < t_due:
-                    self.idle()
-            frame = self._expose(self._next, t_due)
-            self._next += 1
-            return frame
+            if self._held is not None:
+                exc, self._held = self._held, None
+                raise exc
+            current = self._ahead or self._expose_ahead()
+            try:
+                self._ahead = self._expose_ahead()
+            except BaseException as exc:  # noqa: BLE001 - delivered after the frame already exposed
+                self._ahead, self._held = None, exc
+            index, t_due, truth, image = current
+            return CameraFrame(image=image.result(), t_s=t_due, index=index, truth=truth)
         try:
             frame = self._queue.get(timeout=max(1.0, 20 * self.period_s))
         except queue.Empty:
@@ -106,6 +132,20 @@ class SimCamera(CameraSource):
         return frame
 
     def close(self) -> None:
+        if self._render_pool is not None:
+            self._render_pool.shutdown(wait=True)
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
+
+
+class _Image:
+    """The image of a frame being rendered; ``result()`` waits for it and fills in the truth's marker pixels."""
+
+    def __init__(self, job: Future, truth: dict) -> None:
+        self._job, self._truth = job, truth
+
+    def result(self):
+        frame = self._job.result()
+        self._truth.update(markers_px=frame.markers_px, visible=frame.visible)
+        return frame.image
