@@ -135,9 +135,24 @@ def test_compare_reports_measured_object_size_and_grasp_time_improvements(tmp_pa
 @pytest.fixture(scope="module")
 def sim_dataset(tmp_path_factory):
     out = tmp_path_factory.mktemp("sim") / "run"
-    r = rig("run", "--sim", "--fast", "--duration", "3", "--out", out, "--json", "--no-progress", timeout=600)
+    # 5 s: one extension and one retraction of the default profile
+    r = rig("run", "--sim", "--fast", "--duration", "5", "--out", out, "--json", "--no-progress", timeout=600)
     assert r.returncode == 0, r.stderr
     return out
+
+
+def test_a_sim_run_gives_back_its_injected_backlash_and_as_built_design(sim_dataset):
+    r = rig("analyze", sim_dataset, "--json")
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    check = s["truth_check"]
+    for key in ("theta2", "theta3"):
+        assert check["backlash"][key]["relative_error"] < 0.2, check["backlash"][key]
+    # θ1's estimate carries the sim camera's sample-and-hold timing (docs/analysis.md, known limits): reported only
+    assert check["backlash"]["theta1"]["estimate"] is not None
+    design = {k: v for k, v in check["variables"].items() if k[0] in "dp"}
+    assert len(design) == 8 and all(v["identified"] for v in design.values())
+    assert sum(v["within_ci"] for v in design.values()) >= 7, design
 
 
 def test_redetection_of_a_sim_run_reproduces_the_recorded_angles(sim_dataset):

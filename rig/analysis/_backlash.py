@@ -41,6 +41,8 @@ def curve_gap(x, y, direction, mask=None, bins: int = BINS, trim: float = TRIM_F
     span = hi - lo
     if not span > 0:
         return empty
+    # Short runs: fewer, wider bins, so each still holds a few frames of each direction.
+    bins = int(max(4, min(bins, min(ext.sum(), ret.sum()) // (3 * MIN_FRAMES_PER_SIDE))))
     edges = np.linspace(lo + trim * span, hi - trim * span, bins + 1)
     centres, gaps = [], []
     for a, b in zip(edges[:-1], edges[1:]):

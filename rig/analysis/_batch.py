@@ -48,9 +48,12 @@ def _worker(args) -> dict:
 
 def analyze_many(paths: list[str | Path], options: Options = Options(), jobs: int = 1, progress=None) -> list[dict]:
     """Summaries of many datasets, in the given order; ``jobs`` processes (each re-detects with one)."""
-    per = []
-    for p in paths:
-        report = str(Path(options.report_dir) / Path(p).resolve().name) if options.report_dir else None
+    per, used = [], set()
+    for i, p in enumerate(paths):
+        name = Path(p).resolve().name
+        name = name if name not in used else f"{name}-{i}"   # two datasets of the same name: keep both reports
+        used.add(name)
+        report = str(Path(options.report_dir) / name) if options.report_dir else None
         per.append((str(p), Options(options.redetect, options.calibration, options.marker_config, report,
                                     options.identify, 1)))
     out = []

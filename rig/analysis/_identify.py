@@ -54,6 +54,7 @@ TOLERANCES: dict[str, float] = {
 IDENTIFIED_SHARE = 0.5
 LSQ_TOL = {"max_nfev": 4000}
 MAX_FIT_FRAMES = 20000
+POSE_BINS = 20
 #: Whitened residual given to a frame whose pose the trial parameters cannot assemble.
 UNASSEMBLED_RESIDUAL = 30.0
 
@@ -91,29 +92,49 @@ class Identification:
         }
 
 
-def residual_inflation(whitened_residuals, max_lag: int = 200) -> float:
-    """Variance inflation 1 + 2·Σ_k w_k·ρ_k (Bartlett weights) of time-ordered residuals, worst channel, ≥ 1.
+def residual_inflation(whitened_residuals, groups=None, max_lag: int = 200) -> float:
+    """Variance inflation for frames that are not independent, worst channel, ≥ 1: the larger of
 
-    ρ_k is the lag-k autocorrelation; for independent frames the factor is ~1, for residuals that follow the
-    pose (a systematic error) it approaches the number of frames per sweep: their CIs widen accordingly.
+    * 1 + 2·Σ_k w_k·ρ_k over time (ρ_k the lag-k autocorrelation, Bartlett weights w_k): errors that drift;
+    * the cluster design effect 1 + (m − 1)·ICC over ``groups`` (frames of similar pose, m frames a group):
+      an error that is a function of the pose (vision, calibration) repeats every cycle and does not average out.
+    Independent frames give ~1; the CIs widen by the square root.
     """
     e = np.asarray(whitened_residuals, float)
     if e.ndim == 1:
         e = e[:, None]
     n = e.shape[0]
     lags = min(max_lag, n // 4)
-    if lags < 1:
-        return 1.0
     worst = 1.0
     for c in range(e.shape[1]):
         x = e[:, c] - np.mean(e[:, c])
         denom = float(x @ x)
         if denom <= 0:
             continue
-        rho = np.array([x[:-k] @ x[k:] for k in range(1, lags + 1)]) / denom
-        w = 1.0 - np.arange(1, lags + 1) / (lags + 1)
-        worst = max(worst, 1.0 + 2.0 * float(np.sum(w * rho)))
+        if lags >= 1:
+            rho = np.array([x[:-k] @ x[k:] for k in range(1, lags + 1)]) / denom
+            w = 1.0 - np.arange(1, lags + 1) / (lags + 1)
+            worst = max(worst, 1.0 + 2.0 * float(np.sum(w * rho)))
+        if groups is not None:
+            worst = max(worst, _design_effect(x, np.asarray(groups)))
     return worst
+
+
+def _design_effect(x, groups) -> float:
+    """1 + (m − 1)·ICC from a one-way ANOVA of x over groups (ICC clipped to [0, 1])."""
+    g = pd.DataFrame({"x": x, "g": groups}).groupby("g")["x"]
+    sizes = g.size()
+    sizes = sizes[sizes >= 2]
+    if len(sizes) < 2:
+        return 1.0
+    means, variances = g.mean()[sizes.index], g.var()[sizes.index]
+    m = float(sizes.mean())
+    within = float(variances.mean())
+    between = float(means.var()) - within / m
+    if not (within > 0 and between > 0):
+        return 1.0
+    icc = min(1.0, between / (between + within))
+    return 1.0 + (m - 1.0) * icc
 
 
 def _names():
@@ -164,6 +185,9 @@ def identify(df: pd.DataFrame, design: Design, geometry, engaged: dict[int, np.n
     velocity = df["stroke_velocity_mm_s"].to_numpy()[r] if "stroke_velocity_mm_s" in df else np.zeros(r.size)
     sgn = df["direction"].to_numpy().astype(float)[r]
     frames_used = {"frames": int(r.size), "channels": [f"theta{j}" for j in channels]}
+    # Pose groups for the design effect: direction × POSE_BINS bins of the measured θ1.
+    edges = np.linspace(np.nanmin(th1m), np.nanmax(th1m), POSE_BINS + 1) if r.size else np.zeros(2)
+    pose_groups = np.digitize(th1m, edges[1:-1]) * 2 + (sgn > 0)
     if r.size < 2 * len(fit):
         return Identification(False, f"only {r.size} frame(s) with all measured angles past the play take-up; "
                               f"need at least {2 * len(fit)}", frames_used=frames_used)
@@ -232,7 +256,7 @@ def identify(df: pd.DataFrame, design: Design, geometry, engaged: dict[int, np.n
     n_data = res.fun.size - int(has_prior.sum())
     # Frames are not independent when the residuals are smooth in time (pose-dependent vision or calibration
     # error, unmodelled timing): the data then weigh less than their count. Inflate by the autocorrelation.
-    inflation[0] = residual_inflation(res.fun[:n_data].reshape(r.size, len(channels)))
+    inflation[0] = residual_inflation(res.fun[:n_data].reshape(r.size, len(channels)), pose_groups)
     if inflation[0] > 1.0:
         res = least_squares(whitened, res.x, method="lm", **LSQ_TOL)
         nfev += res.nfev

@@ -24,11 +24,16 @@ NAMES = ("J1", "J2", "J3", "TIP")
 
 def _load(dataset_path: str, calibration_path: str | None, config_path: str | None):
     from rig.data import open_dataset
-    from rig.vision import MarkerConfig, load_calibration, load_marker_config
+    from rig.vision import MarkerConfig, load_calibration, load_marker_config, marker_config_from_dict
 
     ds = open_dataset(dataset_path)
     calibration = load_calibration(calibration_path) if calibration_path else ds.calibration
-    config = load_marker_config(config_path) if config_path else MarkerConfig()
+    if config_path:
+        config = load_marker_config(config_path)
+    else:   # the settings the run itself used (its configuration's [markers]), else the defaults
+        recorded = (ds.manifest.get("configuration") or {}).get("markers") or {}
+        config = marker_config_from_dict(recorded, f"{dataset_path}: configuration.markers") if recorded \
+            else MarkerConfig()
     return ds, calibration, config
 
 
