@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from rig.analysis._backlash import backlash, engaged_mask, hysteresis, public
+from rig.analysis._backlash import backlash, hysteresis, public
 from rig.analysis._compare import PERCENT_FLOOR_DEG, add_model_columns, comparison, truth_errors
 from rig.analysis._frames import prepare_frames
 from rig.analysis._identify import Identification, identify
