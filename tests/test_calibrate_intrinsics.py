@@ -9,7 +9,7 @@ import pytest
 from rig.sim._boards import default_camera, render_board, sample_views
 from rig.vision._board import BoardDetector, make_board
 from rig.vision._calibrate import View, calibrate_views
-from rig.vision._calibrate_uncertainty import marker_uncertainty
+from rig.vision._calibrate_uncertainty import add_uncertainty, marker_uncertainty
 
 BOARDS = {
     "chessboard": ("chessboard", "9x6", 25.0, None),
@@ -189,3 +189,15 @@ def test_uncertainty_at_the_markers_is_reported_and_grows_with_parameter_spread(
     wide = marker_uncertainty(result.calibration, {k: 20 * v for k, v in result.std.items()}, draws=100)
     assert max(wide["marker_px_rms"].values()) > 10 * max(u["marker_px_rms"].values())
     assert max(wide["angle_deg_std"].values()) > 5 * max(u["angle_deg_std"].values())
+
+
+def test_a_calibration_too_uncertain_for_the_angles_says_so_once(renders, camera):
+    board, images = renders["chessboard"]
+    result = calibrate_views(board, _views(board, images), camera.image_size)
+    add_uncertainty(result)
+    assert not any("joint angle" in w for w in result.warnings)
+    result.std = {k: 40 * v for k, v in result.std.items()}
+    add_uncertainty(result)
+    assert sum("joint angle" in w for w in result.warnings) == 1
+    assert result.calibration.quality["warnings"] == result.warnings
+    assert result.calibration.quality["uncertainty"]["angle_deg_std"]["theta1"] > 0.1

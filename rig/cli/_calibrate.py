@@ -59,7 +59,8 @@ def calibrate(
     board = _board(pattern, size, square, marker, dictionary, legacy)
     import cv2
 
-    from rig.vision._calibrate import calibrate_views, list_images
+    from rig.vision._calibrate import calibrate_views, list_images, size_hint
+    from rig.vision._calibrate_uncertainty import add_uncertainty
     flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
     if images is not None:
         paths = list_images(images)
@@ -71,11 +72,11 @@ def calibrate(
     for r in rejected:
         log(f"rig: skipped {r['path']}: {r['reason']}")
     if len(found) < MIN_VIEWS:
-        raise CalibrationError(f"{source}: {len(found)} usable view(s), need {MIN_VIEWS} ({len(rejected)} rejected); "
-                               f"check --pattern {board.pattern} --size {board.size_text} ({_size_hint(board)}), or "
-                               f"take more images with the whole board in view")
+        raise CalibrationError(f"{source}: {len(found)} usable view(s), need {MIN_VIEWS} ({len(rejected)} "
+                               f"rejected); check --pattern {board.pattern} --size {board.size_text} "
+                               f"({size_hint(board)}), or take more images with the whole board in view")
     result = calibrate_views(board, found, image_size, flags=flags, rejected=rejected, source=source)
-    _add_uncertainty(result)
+    add_uncertainty(result)
     result.calibration.source = source
     path = result.calibration.save(out)
     summary = dict(result.summary(), out=str(path))
@@ -83,23 +84,6 @@ def calibrate(
         emit_json(summary)
     else:
         _print_intrinsics(summary)
-
-
-def _size_hint(board) -> str:
-    from rig.vision._calibrate import _size_hint as hint
-    return hint(board)
-
-
-def _add_uncertainty(result) -> None:
-    from rig.vision._calibrate_uncertainty import marker_uncertainty
-    u = marker_uncertainty(result.calibration, result.std)
-    result.calibration.quality["uncertainty"] = u
-    worst = max(u["angle_deg_std"].values())
-    if worst > 0.1:
-        msg = (f"intrinsics uncertainty alone gives up to {worst:.2f} deg (1 sigma) of joint angle at the markers; "
-               f"add views (tilted, image corners)")
-        result.warnings.append(msg)
-        result.calibration.quality["warnings"].append(msg)
 
 
 def _detect_with_progress(paths, board):

@@ -92,7 +92,7 @@ def detect_images(paths, board: Board, progress=None) -> tuple[list[View], list[
             det = detector.detect(image)
             if det is None:
                 rejected.append({"path": str(path), "reason": f"no {board.size_text} {board.pattern} found; check "
-                                 f"--pattern and --size ({_size_hint(board)}) or retake it with the whole board "
+                                 f"--pattern and --size ({size_hint(board)}) or retake it with the whole board "
                                  f"in view"})
             else:
                 size = size or (image.shape[1], image.shape[0])
@@ -102,7 +102,8 @@ def detect_images(paths, board: Board, progress=None) -> tuple[list[View], list[
     return views, rejected, size
 
 
-def _size_hint(board: Board) -> str:
+def size_hint(board: Board) -> str:
+    """What --size counts for this pattern."""
     return {"chessboard": "inner corners, COLSxROWS", "charuco": "squares, COLSxROWS",
             "circles": "circles per row x rows", "acircles": "circles per row x rows"}[board.pattern]
 

@@ -26,6 +26,7 @@ from rig.vision._calibrate_plane import board_pose
 from rig.vision._calibration_file import Calibration, PlanePose
 
 MARKERS = ("J1", "J2", "J3", "TIP")
+WARN_ANGLE_STD_DEG = 0.1
 PARAM_ORDER = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
 
 
@@ -88,3 +89,16 @@ def marker_uncertainty(cal: Calibration, std: dict, design: Design | None = None
             "angle_deg_std": {f"theta{j + 1}": float(np.std(ddeg[:, :, j])) for j in range(3)},
             "angle_deg_p95": {f"theta{j + 1}": float(np.percentile(np.abs(ddeg[:, :, j]), 95)) for j in range(3)},
             "markers": list(MARKERS)[:n], "theta1_deg": np.degrees(theta1).round(3).tolist()}
+
+
+def add_uncertainty(result, design: Design | None = None) -> dict:
+    """Attach the marker uncertainty to an intrinsics result (``quality["uncertainty"]``); warn when the
+    intrinsics alone cost more than WARN_ANGLE_STD_DEG of joint angle."""
+    u = marker_uncertainty(result.calibration, result.std, design)
+    result.calibration.quality["uncertainty"] = u
+    worst = max(u["angle_deg_std"].values())
+    if worst > WARN_ANGLE_STD_DEG:
+        # result.warnings is the same list as quality["warnings"]
+        result.warnings.append(f"intrinsics uncertainty alone gives up to {worst:.2f} deg (1 sigma) of joint angle "
+                               f"at the markers; add views (tilted, image corners)")
+    return u
