@@ -2,6 +2,7 @@
 
 import dataclasses
 
+import cv2
 import numpy as np
 import pytest
 
@@ -207,3 +208,15 @@ def test_a_warm_or_cold_colour_cast_of_the_lab_light_does_not_break_detection(ca
         assert not d.missing
         for name, p in d.markers.items():
             assert np.hypot(*np.subtract(p, f.markers_px[name])) < 0.1
+
+
+@pytest.mark.parametrize("chord_px", [4.0, 8.0])      # hides about 26 % and 7 % of the J3 disc
+def test_a_partly_hidden_marker_is_reported_missing_not_at_a_biased_position(chord_px):
+    r = Renderer(CAL, DESIGN, RenderConditions(noise_sigma=1.0), seed=3)
+    f = r.render_theta1(np.radians(12))
+    image = f.image.copy()
+    x, y = f.markers_px["J3"]
+    cv2.rectangle(image, (int(round(x + chord_px)), int(y - 20)), (int(x + 30), int(y + 20)), (90, 110, 150), -1)
+    d = MarkerDetector(CAL, DESIGN).detect(image)
+    assert "J3" in d.missing and "partial:J3" in d.flags
+    assert d.theta_deg[0] is not None and d.theta_deg[1] is None and d.theta_deg[2] is None

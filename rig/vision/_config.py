@@ -33,6 +33,7 @@ class MarkerConfig:
     link_tol_mm: float = 1.5           # ... beyond this the frame is flagged link_length_mismatch
     j1_tol_mm: float = 8.0             # J1 is fixed: within this of the calibrated origin
     path_tol_mm: float = 8.0           # J2, J3, TIP: within this of the path the design's model sweeps
+    min_area_ratio: float = 0.96       # a marker whose area is below this share of its peers' is partly hidden
     uncalibrated_tol: float = 0.12     # without a calibration: relative link-length tolerance (tilt, lens)
     min_contrast: float = 35.0         # marker minus surroundings along the marker's chroma (DN): below → low_contrast
     track_margin_px: float = 6.0       # search window beyond marker radius + predicted motion
@@ -45,6 +46,8 @@ class MarkerConfig:
                 raise ConfigError(f"marker config {key} = {value!r} must be an integer 0..{top}")
         if self.hue_lo > self.hue_hi:
             raise ConfigError(f"marker config hue_lo = {self.hue_lo} > hue_hi = {self.hue_hi}; give a range lo <= hi")
+        if not 0.5 < self.min_area_ratio < 1:
+            raise ConfigError(f"marker config min_area_ratio = {self.min_area_ratio!r} must be in (0.5, 1)")
         if not 0 < self.min_diameter_px < self.max_diameter_px:
             raise ConfigError(f"marker config: need 0 < min_diameter_px ({self.min_diameter_px}) "
                               f"< max_diameter_px ({self.max_diameter_px})")

@@ -216,8 +216,8 @@ class MarkerDetector:
             return None
         return found, pts
 
-    def _offsets(self, plane_pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Perspective offsets (px) and the local px → mm Jacobians, from a lazily filled 1 mm grid.
+    def _offsets(self, plane_pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Perspective offsets (px), local px → mm Jacobians and disc image areas (px²), from a lazy 1 mm grid.
 
         Within a cell the offset changes by < 0.001 px; the Jacobian turns the (0.03 px) offset into a plane
         shift without a second pass through the lens model.
@@ -225,13 +225,13 @@ class MarkerDetector:
         cells = [(int(np.floor(x)), int(np.floor(y))) for x, y in plane_pts]
         todo = [c for c in dict.fromkeys(cells) if c not in self._offset_cache]
         if todo:
-            offs, jacs = self._perspective_offsets(np.array(todo, float) + 0.5)
-            self._offset_cache.update(zip(todo, zip(offs, jacs)))
+            offs, jacs, areas = self._perspective_offsets(np.array(todo, float) + 0.5)
+            self._offset_cache.update(zip(todo, zip(offs, jacs, areas)))
         hits = [self._offset_cache[c] for c in cells]
-        return np.array([h[0] for h in hits]), np.array([h[1] for h in hits])
+        return np.array([h[0] for h in hits]), np.array([h[1] for h in hits]), np.array([h[2] for h in hits])
 
-    def _perspective_offsets(self, plane_pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Centroid of each projected disc minus the projection of its centre (px), and d(mm)/d(px) there."""
+    def _perspective_offsets(self, plane_pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Centroid of each projected disc minus the projection of its centre (px), d(mm)/d(px), its area (px²)."""
         r = self.config.marker_diameter_mm / 2
         n = len(plane_pts)
         h = 0.25
@@ -246,27 +246,38 @@ class MarkerDetector:
         cx = ((x + xn) * cross).sum(axis=1) / (6 * area)
         cy = ((y + yn) * cross).sum(axis=1) / (6 * area)
         d_px_d_mm = np.stack([(px_dx - centre) / h, (px_dy - centre) / h], axis=2)     # (n, 2 px, 2 mm)
-        return np.column_stack([cx, cy]), np.linalg.inv(d_px_d_mm)
+        return np.column_stack([cx, cy]), np.linalg.inv(d_px_d_mm), area
 
     def _finish(self, found: dict[str, Blob], tracked: bool, candidates: int,
                 raw_plane: np.ndarray | None = None) -> Detection:
         cfg = self.config
-        names = [n for n in NAMES if n in found]
         det = Detection(tracked=tracked, candidates=candidates)
-        det.missing = [n for n in NAMES if n not in found]
-        det.flags = [f"missing:{n}" for n in det.missing]
+        names = [n for n in NAMES if n in found]
+        raw = np.array([[found[n].x, found[n].y] for n in names]).reshape(-1, 2)
+        px, plane = raw, None
+        if self._planar and names:
+            plane = self._plane(raw) if raw_plane is None else raw_plane
+            offset, jac, area = self._offsets(plane)
+            # A marker partly hidden (or merged with something touching it) has the wrong area, and its centroid
+            # is off by up to a pixel: report it missing, never a biased position.
+            ratio = np.array([found[n].area_px for n in names]) / area
+            ref = float(np.median(ratio)) if len(names) >= 3 else 1.0
+            lo, hi = (cfg.min_area_ratio, 2 - cfg.min_area_ratio) if len(names) >= 3 else (0.9, 1.12)
+            bad = [(n, "partial" if r < lo * ref else "merged") for n, r in zip(names, ratio)
+                   if not lo * ref <= r <= hi * ref]
+            if bad:
+                keep = [k for k, n in enumerate(names) if n not in dict(bad)]
+                det.flags += [f"{why}:{n}" for n, why in bad]
+                names = [names[k] for k in keep]
+                raw, plane, offset, jac = raw[keep], plane[keep], offset[keep], jac[keep]
+            px = raw - offset
+            plane = plane - np.einsum("nij,nj->ni", jac, offset)
+        det.missing = [n for n in NAMES if n not in names]
+        det.flags = [f"missing:{n}" for n in det.missing] + det.flags
         if not names:
             det.flags.append("unanchored_chain" if self._unanchored else "no_markers")
             self._track = None
             return det
-        raw = np.array([[found[n].x, found[n].y] for n in names])
-        px = raw
-        plane = None
-        if self._planar:
-            plane = self._plane(raw) if raw_plane is None else raw_plane
-            offset, jac = self._offsets(plane)
-            px = raw - offset
-            plane = plane - np.einsum("nij,nj->ni", jac, offset)
         det.markers = {n: (float(x), float(y)) for n, (x, y) in zip(names, px)}
         det.contrast = {n: found[n].contrast for n in names}
         if any(found[n].contrast < cfg.min_contrast for n in names):
