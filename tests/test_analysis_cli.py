@@ -183,3 +183,15 @@ def test_bad_calibration_file_is_one_line_and_exit_2(sim_dataset, tmp_path):
     bad.write_text("{not json")
     r = rig("analyze", sim_dataset, "--calibration", bad)
     assert r.returncode == 2 and r.stderr.startswith("rig: error:") and "Traceback" not in r.stderr
+
+
+def test_the_replay_of_a_sim_run_has_the_camera_view_with_markers_and_the_reprojected_model(sim_dataset, tmp_path):
+    r = rig("analyze", sim_dataset, "--no-fit", "--report", tmp_path / "rep")
+    assert r.returncode == 0, r.stderr
+    from collections import Counter
+    from rerun.chunk import RrdReader
+    rows = Counter()
+    for chunk in RrdReader(tmp_path / "rep" / "replay.rrd").stream():
+        rows[chunk.entity_path] += chunk.num_rows
+    assert rows["/camera/markers"] == rows["/camera/model_linkage"] == rows["/angles/theta2/measured"] > 100
+    assert 0 < rows["/camera/image"] <= 300

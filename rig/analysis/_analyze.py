@@ -42,6 +42,8 @@ class Analysis:
     truth: dict | None                         # ds.truth (sim only)
     truth_errors: dict | None
     problems: list[str] = field(default_factory=list)
+    calibration: object | None = None          # for the replay's camera overlay (rig.vision Calibration)
+    dataset_path: str | None = None            # for the replay's camera images
 
     @property
     def valid_frames(self) -> int:
@@ -146,7 +148,7 @@ def analyze_frames(frames: pd.DataFrame, design: Design, geometry: SliderCrank |
 
 
 def analyze_dataset(path: str | Path, *, identify_design: bool = True, frames: pd.DataFrame | None = None,
-                    extra_problems: list[str] | None = None) -> Analysis:
+                    extra_problems: list[str] | None = None, calibration=None) -> Analysis:
     """Open a dataset (rig.data.open_dataset) and analyse it; ``frames`` replaces its table (e.g. re-detected)."""
     from rig.data import open_dataset
 
@@ -156,8 +158,19 @@ def analyze_dataset(path: str | Path, *, identify_design: bool = True, frames: p
     if not ds.actuator_geometry:
         problems.append("manifest has no actuator_geometry: default SliderCrank used for theta1 from the stroke")
     table = ds.frames if frames is None else frames
-    return analyze_frames(table, ds.design, geometry, source=str(ds.path), status=ds.status, truth=ds.truth,
-                          problems=problems, identify_design=identify_design)
+    a = analyze_frames(table, ds.design, geometry, source=str(ds.path), status=ds.status, truth=ds.truth,
+                       problems=problems, identify_design=identify_design)
+    a.calibration = calibration if calibration is not None else _calibration_or_none(ds, a.problems)
+    a.dataset_path = str(ds.path)
+    return a
+
+
+def _calibration_or_none(ds, problems):
+    try:
+        return ds.calibration
+    except Exception as exc:  # noqa: BLE001 - a damaged calibration block only costs the replay's overlay
+        problems.append(f"manifest calibration unreadable ({exc}); replay without camera overlay")
+        return None
 
 
 def jsonable(obj):

@@ -31,7 +31,12 @@ def analyze_one(path: str | Path, options: Options = Options(), progress=None) -
         from rig.analysis._redetect import redetect
         frames, problems = redetect(path, calibration_path=options.calibration,
                                     marker_config_path=options.marker_config, jobs=options.jobs, progress=progress)
-    a = analyze_dataset(path, identify_design=options.identify, frames=frames, extra_problems=problems)
+    calibration = None
+    if options.calibration:
+        from rig.vision import load_calibration
+        calibration = load_calibration(options.calibration)
+    a = analyze_dataset(path, identify_design=options.identify, frames=frames, extra_problems=problems,
+                        calibration=calibration)
     if options.report_dir:
         from rig.analysis._report import write_report
         write_report(a, options.report_dir)

@@ -258,14 +258,17 @@ def render_html(a: Analysis, images: list[tuple[Path, str]]) -> str:
 
 # -- Rerun replay ----------------------------------------------------------------------------------------------
 def write_replay(a: Analysis, path: Path) -> Path:
-    """Rerun 0.41 recording: measured and model linkage (model plane, mm), angles, errors, stroke, per frame."""
+    """Rerun 0.41 recording: measured and model linkage (model plane, mm), angles, errors, stroke, per frame; with a
+    calibration also the camera view (images, detected markers, the model reprojected)."""
     import rerun as rr
     import rerun.blueprint as rrb
 
     f = a.frames
     rec = rr.RecordingStream("rig_analysis", send_properties=False)
     bp = rrb.Blueprint(rrb.Horizontal(
-        rrb.Spatial2DView(name="linkage (mm, model frame)", origin="/", contents=["replay/**", "model/**"]),
+        rrb.Vertical(rrb.Spatial2DView(name="camera", origin="camera"),
+                     rrb.Spatial2DView(name="linkage (mm, model frame)", origin="/",
+                                       contents=["replay/**", "model/**"])),
         rrb.Vertical(rrb.TimeSeriesView(name="angles (deg)", origin="angles"),
                      rrb.TimeSeriesView(name="measured − model (deg)", origin="errors"),
                      rrb.TimeSeriesView(name="actuator (mm)", origin="actuator"))), collapse_panels=True)
@@ -305,10 +308,65 @@ def write_replay(a: Analysis, path: Path) -> Path:
             idx = [rr.TimeColumn("frame", sequence=frame_nr[ok][sel]), rr.TimeColumn("time", duration=t_s[ok][sel])]
             rec.send_columns("model/linkage", indexes=idx,
                              columns=rr.LineStrips2D.columns(strips=[st for i in sel for st in model[i]]).partition([3] * len(sel)))
+    if a.calibration is not None and getattr(a.calibration, "plane", None) is not None:
+        _replay_camera(rec, a, frame_nr, t_s)
     rec.log("replay/summary", rr.TextDocument(json.dumps(jsonable(a.summary()), indent=1)), static=True)
     rec.flush()
     rec.disconnect()
     return path
+
+
+#: At most this many camera images go into replay.rrd (JPEG); markers and model overlays go in for every frame.
+REPLAY_MAX_IMAGES = 300
+
+
+def _replay_camera(rec, a: Analysis, frame_nr, t_s) -> None:
+    """Camera view: detected markers (every frame), the model linkage at the measured θ1 reprojected through the
+    calibration (every frame), and every k-th recorded image as JPEG."""
+    import cv2
+    import rerun as rr
+
+    f = a.frames
+    names = ("J1", "J2", "J3", "TIP")
+    pts = np.stack([f[[f"{n}_x", f"{n}_y"]].to_numpy(float) for n in names], axis=1)   # (frames, 4, 2)
+    ok = np.isfinite(pts).all(axis=2)
+    rows = np.flatnonzero(ok.any(axis=1))
+    if rows.size:
+        idx = [rr.TimeColumn("frame", sequence=frame_nr[rows]), rr.TimeColumn("time", duration=t_s[rows])]
+        flat = np.concatenate([pts[i][ok[i]] for i in rows])
+        rec.send_columns("camera/markers", indexes=idx,
+                         columns=rr.Points2D.columns(positions=flat).partition(ok[rows].sum(axis=1).tolist()))
+    th1 = np.radians(f["theta1_deg"].to_numpy(float))
+    good = np.flatnonzero(np.isfinite(th1))
+    if good.size:
+        pose = forward(a.design, th1[good], check=False)
+        chain = np.stack([pose.points[n] for n in ("J1", "J2", "J3", "TIP", "C1A", "C1B", "C2A", "C2B")], axis=1)
+        fine = np.isfinite(chain).all(axis=(1, 2))
+        good, chain = good[fine], chain[fine]
+        if good.size:
+            px = a.calibration.plane_to_pixel(chain.reshape(-1, 2)).reshape(chain.shape)
+            strips = [s for c in px for s in (c[0:4].tolist(), c[4:6].tolist(), c[6:8].tolist())]
+            idx = [rr.TimeColumn("frame", sequence=frame_nr[good]), rr.TimeColumn("time", duration=t_s[good])]
+            rec.send_columns("camera/model_linkage", indexes=idx,
+                             columns=rr.LineStrips2D.columns(strips=strips).partition([3] * good.size))
+    if not a.dataset_path or "image" not in f:
+        return
+    from rig.data import open_dataset
+    try:
+        ds = open_dataset(a.dataset_path)
+    except Exception:  # noqa: BLE001 - the overlay is optional
+        return
+    with_image = np.flatnonzero(f["image"].astype(str).str.len().to_numpy() > 0)
+    step = max(1, int(np.ceil(with_image.size / REPLAY_MAX_IMAGES)))
+    for i in with_image[::step]:
+        image = ds.read_image({"image": f["image"].iloc[i]})
+        if image is None:
+            continue
+        ok_jpg, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 75])
+        if ok_jpg:
+            rec.set_time("frame", sequence=int(frame_nr[i]))
+            rec.set_time("time", duration=float(t_s[i]))
+            rec.log("camera/image", rr.EncodedImage(contents=buf.tobytes(), media_type="image/jpeg"))
 
 
 def write_report(a: Analysis, out_dir: str | Path, *, replay: bool = True) -> dict:
