@@ -133,3 +133,18 @@ def test_rig_detect_tune_proposes_a_config_from_one_frame(tmp_path, frame):
              str(tmp_path / "none.json"))
     assert r.returncode == 2 and "calibration file not found" in r.stderr
     assert cfg.hue_lo < 110 < cfg.hue_hi
+
+
+def test_the_detectors_fast_plane_mapping_is_the_calibration_files_own():
+    from rig.vision._detector import _PlaneMapper
+    px = np.random.default_rng(0).uniform([0, 0], [1280, 720], (200, 2))
+    np.testing.assert_allclose(_PlaneMapper(CAL)(px), CAL.pixel_to_plane(px), atol=1e-9)
+
+
+def test_a_calibration_without_plane_names_markers_but_gives_no_angles(frame):
+    intrinsics_only = default_sim_calibration()
+    intrinsics_only.plane = None
+    d = MarkerDetector(intrinsics_only, DESIGN).detect(frame.image)
+    assert not d.missing and d.theta_deg == (None, None, None) and d.plane_mm == {}
+    for name, p in d.markers.items():
+        assert np.hypot(*np.subtract(p, frame.markers_px[name])) < 0.2
