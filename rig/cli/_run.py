@@ -32,7 +32,7 @@ class _Progress:
             return
         from rich.console import Console
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-        self.progress = Progress(TextColumn("[bold]rig run"), BarColumn(), TextColumn("{task.completed:.1f}/{task.total:g} s"),
+        self.progress = Progress(BarColumn(bar_width=16), TextColumn("{task.completed:.1f}/{task.total:g} s"),
                                  TimeElapsedColumn(), TextColumn("{task.description}"),
                                  console=Console(stderr=True), transient=False, refresh_per_second=5)
         self.task = self.progress.add_task("", total=duration_s)
@@ -51,8 +51,8 @@ class _Progress:
         e2 = max(runner.errors_pct[2]) if runner.errors_pct[2] else math.nan
         e3 = max(runner.errors_pct[3]) if runner.errors_pct[3] else math.nan
         self.progress.update(self.task, completed=s["t_s"], description=(
-            f"frame {s['frame']} ({fps:.0f}/s wall) {s['phase']} {s['cycle']}  stroke {s['stroke_mm']:.2f} mm  "
-            f"θ {th[0]:.1f}/{th[1]:.1f}/{th[2]:.1f}°  max err θ2 {e2:.1f}% θ3 {e3:.1f}%  dropped {s['dropped']}"))
+            f"{s['frame']} fr {fps:.0f}/s {s['phase']}{s['cycle']} {s['stroke_mm']:.2f}mm "
+            f"θ {th[0]:.0f}/{th[1]:.0f}/{th[2]:.0f}° max% {e2:.1f}/{e3:.1f} drop {s['dropped']}"))
 
     def close(self) -> None:
         if self.enabled:

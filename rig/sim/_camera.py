@@ -71,9 +71,9 @@ class SimCamera(CameraSource):
     def _expose_ahead(self):
         """Advance the virtual clock to the next frame time (servicing the rig), step the plant, start rendering."""
         t_due = self._t0 + self._next * self.period_s
-        while (now := self.clock.now()) < t_due:
+        while (now := self.clock.now()) < t_due - 1e-9:    # (1e-9: summed 20 ms sleeps fall short by rounding)
             self.clock.sleep(min(t_due - now, self.max_sleep_s))
-            if self.idle is not None and self.clock.now() < t_due:
+            if self.idle is not None and self.clock.now() < t_due - 1e-9:
                 self.idle()
         stroke_mm = float(self.stroke_fn())
         th = self.plant.step(stroke_mm)
