@@ -189,6 +189,9 @@ def test_uncertainty_at_the_markers_is_reported_and_grows_with_parameter_spread(
     wide = marker_uncertainty(result.calibration, {k: 20 * v for k, v in result.std.items()}, draws=100)
     assert max(wide["marker_px_rms"].values()) > 10 * max(u["marker_px_rms"].values())
     assert max(wide["angle_deg_std"].values()) > 5 * max(u["angle_deg_std"].values())
+    # Detection noise on the plane view adds its own share.
+    noisy = marker_uncertainty(result.calibration, result.std, draws=100, point_noise_px=1.0)
+    assert max(noisy["plane_mm_rms"].values()) > 3 * max(u["plane_mm_rms"].values())
 
 
 def test_a_calibration_too_uncertain_for_the_angles_says_so_once(renders, camera):

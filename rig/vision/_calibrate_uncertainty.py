@@ -6,8 +6,9 @@ no covariances, so correlated errors such as fx with the distance are not modell
 - ``marker_px``: how far the image of each marker moves (plane pose fixed): the intrinsics' uncertainty where the
   markers are seen;
 - ``plane_mm`` and ``angle_deg``: the plane pose is re-fitted with the drawn intrinsics to the same board view
-  (as `rig calibrate plane` would do), then the markers' nominal pixels are mapped to the plane and through
-  joint_angles_from_points: the error that is left in what the rig reports.
+  (as `rig calibrate plane` would do; its 48 board points get detection noise of ``point_noise_px``, by default
+  the plane's RMS, else the intrinsics' RMS), then the markers' nominal pixels are mapped to the plane and
+  through joint_angles_from_points: the error that is left in what the rig reports.
 
 Marker positions are the model's J1, J2, J3, TIP over the design's θ1 range. Without a plane pose a nominal one
 is assumed: fronto-parallel, the linkage centred and spanning half the image width.
@@ -38,8 +39,10 @@ def _nominal_plane(cal: Calibration, pts_mm: np.ndarray) -> PlanePose:
 
 
 def marker_uncertainty(cal: Calibration, std: dict, design: Design | None = None, draws: int = 300,
-                       seed: int = 0) -> dict:
+                       seed: int = 0, point_noise_px: float | None = None) -> dict:
     """Monte-Carlo uncertainty at typical marker positions (see module doc)."""
+    if point_noise_px is None:
+        point_noise_px = float((cal.plane.rms_px if cal.plane is not None else None) or cal.rms_px or 0.0)
     design = design or load_design()
     theta1 = np.radians(np.linspace(0.0, design.theta1_end, 5))
     pose = forward(design, theta1)
@@ -59,7 +62,6 @@ def marker_uncertainty(cal: Calibration, std: dict, design: Design | None = None
     sigma = np.array([float(std.get(k, 0.0) or 0.0) for k in PARAM_ORDER])
     K0, d0 = np.asarray(cal.camera_matrix, float), np.asarray(cal.dist_coeffs, float).reshape(-1)
     rng = np.random.default_rng(seed)
-    n = len(MARKERS)
     dpx, dmm, ddeg = [], [], []
     for _ in range(draws):
         z = rng.standard_normal(len(PARAM_ORDER)) * sigma
@@ -74,21 +76,24 @@ def marker_uncertainty(cal: Calibration, std: dict, design: Design | None = None
         drawn = Calibration(K, d, cal.image_size)
         px, _ = cv2.projectPoints(obj, nominal.plane.rvec, nominal.plane.tvec, K, d)
         dpx.append(np.linalg.norm(px.reshape(-1, 2) - marker_px, axis=1))
-        rvec, tvec, _ = board_pose(drawn, grid_px, grid_mm)
+        noisy_px = grid_px + rng.normal(0.0, point_noise_px, grid_px.shape) if point_noise_px > 0 else grid_px
+        rvec, tvec, _ = board_pose(drawn, noisy_px, grid_mm)
         refit = replace(drawn, plane=PlanePose(rvec, tvec))
         mm = refit.pixel_to_plane(marker_px)
         dmm.append(np.linalg.norm(mm - all_mm, axis=1))
         split = {name: mm[i * len(theta1):(i + 1) * len(theta1)] for i, name in enumerate(MARKERS)}
         ddeg.append(np.degrees(np.column_stack(joint_angles_from_points(split))) - nominal_deg)
     dpx, dmm, ddeg = np.array(dpx), np.array(dmm), np.array(ddeg)
-    rms = lambda a, axis=0: np.sqrt(np.mean(a ** 2, axis=axis))  # noqa: E731
-    per_marker = lambda a: {name: float(rms(a[:, i * len(theta1):(i + 1) * len(theta1)].ravel()))  # noqa: E731
-                            for i, name in enumerate(MARKERS)}
-    return {"draws": draws, "assumed_plane": assumed, "marker_px_rms": per_marker(dpx),
-            "plane_mm_rms": per_marker(dmm),
+    k = len(theta1)
+
+    def per_marker(a):          # RMS over draws and θ1 samples, per marker
+        return {name: float(np.sqrt(np.mean(a[:, i * k:(i + 1) * k] ** 2))) for i, name in enumerate(MARKERS)}
+
+    return {"draws": draws, "assumed_plane": assumed, "point_noise_px": point_noise_px,
+            "marker_px_rms": per_marker(dpx), "plane_mm_rms": per_marker(dmm),
             "angle_deg_std": {f"theta{j + 1}": float(np.std(ddeg[:, :, j])) for j in range(3)},
             "angle_deg_p95": {f"theta{j + 1}": float(np.percentile(np.abs(ddeg[:, :, j]), 95)) for j in range(3)},
-            "markers": list(MARKERS)[:n], "theta1_deg": np.degrees(theta1).round(3).tolist()}
+            "markers": list(MARKERS), "theta1_deg": np.degrees(theta1).round(3).tolist()}
 
 
 def add_uncertainty(result, design: Design | None = None) -> dict:
