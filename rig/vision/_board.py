@@ -178,7 +178,7 @@ def board_from_dict(data: dict) -> Board:
 
 # -- detection ------------------------------------------------------------------------------------------------
 @dataclass
-class Detection:
+class BoardDetection:
     """Board points found in one image: pixels (N, 2) and their board coordinates (N, 3), mm."""
 
     image_points: np.ndarray
@@ -243,7 +243,7 @@ class BoardDetector:
             det.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
             self._charuco = cv2.aruco.CharucoDetector(self._charuco_board, params, det)
 
-    def detect(self, image: np.ndarray) -> Detection | None:
+    def detect(self, image: np.ndarray) -> BoardDetection | None:
         """The board in ``image`` (gray or BGR), or None when it is not there (or too little of it, ChArUco)."""
         gray = to_gray(image)
         b = self.board
@@ -257,7 +257,7 @@ class BoardDetector:
             return None
         pts = self._canonical_order(gray, pts.reshape(-1, 2).astype(np.float64))
         ids = np.arange(len(self._all))
-        return Detection(pts, self._all.copy(), ids, True)
+        return BoardDetection(pts, self._all.copy(), ids, True)
 
     def _canonical_order(self, gray, pts):
         """Reorder grid points so board coordinates mean the same physical spot in every view.
@@ -326,5 +326,5 @@ class BoardDetector:
         reach = 0.8 * (self.board.square_mm - self.board.marker_mm) / (2 * self.board.square_mm)
         corners = _refine_corners(gray, corners.reshape(-1, 2), (self.board.cols - 1, self.board.rows - 1), ids,
                                   reach)
-        return Detection(corners, self._all[ids].copy(), ids,
+        return BoardDetection(corners, self._all[ids].copy(), ids,
                          len(ids) == len(self._all))
