@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from rig.errors import CalibrationError
-from rig.vision._board import Board, BoardDetector, BoardDetection
+from rig.vision._board import Board, BoardDetection, BoardDetector
 from rig.vision._calibration_file import Calibration
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".webp")
