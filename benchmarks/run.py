@@ -2,8 +2,9 @@
 
 1. Real time: the simulated rig at 60 fps, 1280x720, with detection, recording (lossless PNG) and Rerun logging,
    for ``seconds``: achieved fps, dropped frames, per-frame processing time (detect + compare + record + log) vs the
-   16.7 ms budget. Baseline in the same run: the bare work a frame needs (render + detect, no recording/logging),
-   so ``processing_vs_bare`` says what recording and logging cost on top.
+   16.7 ms budget. Baseline in the same run: marker detection alone on the same kind of frames (the irreducible
+   per-frame work of the loop; rendering is the simulated camera's, in its own thread), so
+   ``processing_vs_detect`` says what comparison, recording and logging cost on top.
 2. ``rig run --sim --fast``: wall time of a ``fast_seconds`` profile (VirtualClock), and its speed-up.
 3. Dataset size per frame; θ2/θ3 max % error of the default sim run (the fast one, default configuration).
 """
@@ -18,10 +19,8 @@ from pathlib import Path
 import numpy as np
 
 
-def _bare_pipeline_ms(frames: int = 60) -> float:
-    """Render + detect per frame, nothing else (the baseline)."""
-    import math
-
+def _bare_ms(frames: int = 60) -> tuple[float, float]:
+    """(render ms, detect ms) per 720p frame, nothing else (the baseline)."""
     from rig.model import load_design
     from rig.sim._render import Renderer, RenderConditions, default_sim_calibration
     from rig.vision._detector import MarkerDetector
@@ -31,9 +30,12 @@ def _bare_pipeline_ms(frames: int = 60) -> float:
     th = np.radians(np.linspace(0, 37, frames))
     det.detect(r.render_theta1(0.0).image)
     t = time.perf_counter()
-    for a in th:
-        det.detect(r.render_theta1(float(a)).image)
-    return (time.perf_counter() - t) / frames * 1000
+    images = [r.render_theta1(float(a)).image for a in th]
+    render_ms = (time.perf_counter() - t) / frames * 1000
+    t = time.perf_counter()
+    for img in images:
+        det.detect(img)
+    return render_ms, (time.perf_counter() - t) / frames * 1000
 
 
 def run_benchmark(seconds: float = 5.0, fast_seconds: float = 10.0) -> dict:
@@ -41,7 +43,7 @@ def run_benchmark(seconds: float = 5.0, fast_seconds: float = 10.0) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix="rig-bench-run-"))
     try:
         cfg = load_config()
-        bare_ms = _bare_pipeline_ms()
+        render_ms, detect_ms = _bare_ms()
         t = time.perf_counter()
         rt = run_experiment(cfg, sim=True, fast=False, out_dir=tmp / "realtime", duration_s=seconds)
         rt_wall = time.perf_counter() - t
@@ -60,8 +62,8 @@ def run_benchmark(seconds: float = 5.0, fast_seconds: float = 10.0) -> dict:
             "processing_ms_median": s.get("processing_ms_median"), "processing_ms_p95": s.get("processing_ms_p95"),
             "budget_ms": 1000.0 / fps_target,
             "headroom_p95": (1000.0 / fps_target) / s["processing_ms_p95"] if s.get("processing_ms_p95") else None,
-            "bare_render_detect_ms": bare_ms,
-            "processing_vs_bare": s["processing_ms_median"] / bare_ms if s.get("processing_ms_median") else None,
+            "baseline_detect_ms": detect_ms, "sim_render_ms": render_ms,
+            "processing_vs_detect": s["processing_ms_median"] / detect_ms if s.get("processing_ms_median") else None,
             "realtime_wall_s": rt_wall,
             "fast_simulated_s": fast_seconds, "fast_wall_s": fast_wall, "fast_speedup": fast_seconds / fast_wall,
             "fast_frames": fast.frames,

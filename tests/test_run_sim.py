@@ -88,7 +88,10 @@ def test_frames_are_stored_losslessly_and_telemetry_and_events_are_recorded(sim_
 def test_the_rerun_recording_has_the_rig_entities(sim_run):
     from rerun.chunk import RrdReader
     _, _, ds = sim_run
-    paths = {c.entity_path for c in RrdReader(ds.recording_path).stream()}
+    reader = RrdReader(ds.recording_path)
+    assert len(reader.blueprints()) == 1                          # the layout travels with the recording
+    assert reader.recordings()[0].recording_id == ds.manifest["uid"]
+    paths = {c.entity_path for c in reader.stream()}
     assert {"/rig/camera/image", "/rig/camera/markers", "/rig/camera/linkage", "/model/linkage",
             "/rig/angles/theta2/measured", "/rig/angles/theta2/model", "/rig/errors/theta3",
             "/rig/actuator/position", "/rig/events"} <= paths

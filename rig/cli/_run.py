@@ -104,7 +104,6 @@ def run_cmd(
     """Run the experiment: move the linkage through the profile, film it, measure θ1..θ3, compare with the model,
     record a dataset (and a Rerun recording). Ctrl-C stops the actuator first and keeps the data."""
     from rig.run import load_config, run_experiment
-    from rig.run._config import DEFAULTS  # noqa: F401
     if not sim and not port:
         from rig.errors import ConfigError
         raise ConfigError("give --sim for the simulated rig, or --port PORT --camera ... --calibration FILE")

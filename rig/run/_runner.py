@@ -132,7 +132,6 @@ class Runner:
 
     # -- the run ---------------------------------------------------------------------------------------------
     def _manifest(self) -> dict:
-        from rig.run._config import SCHEMA as CFG_SCHEMA  # noqa: F401
         return {
             "software": software_versions(),
             "configuration": {k: v for k, v in self.config.items()},
