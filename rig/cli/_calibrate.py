@@ -101,7 +101,7 @@ def _detect_with_progress(paths, board):
 def _live(camera, board, target, max_frames, save_frames):
     from rich.console import Console
 
-    from rig.vision._calibrate_live import camera_frames, collect_views
+    from rig.vision._calibrate_live import camera_frames, collect_views, open_camera
     console = Console(stderr=True)
     last = [0]
 
@@ -110,9 +110,10 @@ def _live(camera, board, target, max_frames, save_frames):
             last[0] = state.seen
             console.print(("[green]+[/green] " if kept else "  ") + state.status(target), highlight=False)
 
+    cap = open_camera(camera)
     log(f"rig: live calibration from camera {camera}: move the board over the whole image and tilt it both ways "
         f"(Ctrl-C to stop and calibrate)")
-    views, state = collect_views(camera_frames(camera, max_frames), board, target, max_frames, status,
+    views, state = collect_views(camera_frames(cap, max_frames), board, target, max_frames, status,
                                  name=f"camera{camera}", save_dir=save_frames)
     if state.seen == 0:
         raise CalibrationError(f"--camera {camera}: no frames could be read")

@@ -96,13 +96,23 @@ def collect_views(frames: Iterable[np.ndarray], board: Board, target_views: int 
     return views, state
 
 
-def camera_frames(spec: str, max_frames: int | None = None):
-    """Frames from ``cv2.VideoCapture``: a device index ("0") or a video file / image-sequence pattern."""
+def open_camera(spec: str) -> cv2.VideoCapture:
+    """``cv2.VideoCapture`` of a device index ("0") or a video file / image-sequence pattern ("f%03d.png")."""
     source = int(spec) if str(spec).isdigit() else str(spec)
-    cap = cv2.VideoCapture(source)
+    level = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)   # our one line replaces OpenCV's warnings
+    try:
+        cap = cv2.VideoCapture(source)
+    finally:
+        cv2.utils.logging.setLogLevel(level)
     if not cap.isOpened():
         raise DeviceUnavailable(f"--camera {spec}: cannot open it; check the index (ls /dev/video*), that no other "
                                 f"program holds the camera, or give a video file")
+    return cap
+
+
+def camera_frames(cap: cv2.VideoCapture, max_frames: int | None = None):
+    """Frames from an open capture until it ends (or ``max_frames``); releases it at the end."""
     try:
         n = 0
         while max_frames is None or n < max_frames:
