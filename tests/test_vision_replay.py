@@ -220,3 +220,14 @@ def test_a_partly_hidden_marker_is_reported_missing_not_at_a_biased_position(cho
     d = MarkerDetector(CAL, DESIGN).detect(image)
     assert "J3" in d.missing and "partial:J3" in d.flags
     assert d.theta_deg[0] is not None and d.theta_deg[1] is None and d.theta_deg[2] is None
+
+
+def test_a_big_blue_object_right_next_to_a_marker_neither_hides_nor_replaces_it():
+    r = Renderer(CAL, DESIGN, RenderConditions(), seed=0)
+    f = r.render_theta1(np.radians(5))
+    image = f.image.copy()
+    tip = f.points_mm["TIP"]
+    r._draw_disc(image, tip + np.array([9.8, 0.0]), 6.0, None, (205, 95, 25))   # 0.8 mm gap to the TIP marker
+    d = MarkerDetector(CAL, DESIGN).detect(image)
+    assert not d.missing
+    assert np.hypot(*np.subtract(d.markers["TIP"], f.markers_px["TIP"])) < 0.1

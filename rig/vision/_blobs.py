@@ -40,13 +40,13 @@ def _hsv_mask(bgr: np.ndarray, cfg: MarkerConfig) -> np.ndarray:
     return cv2.inRange(hsv, (cfg.hue_lo, cfg.sat_min, cfg.val_min), (cfg.hue_hi, 255, 255))
 
 
-def coarse_windows(image: np.ndarray, cfg: MarkerConfig) -> list[tuple[int, int, int, int]]:
-    """Windows (x0, y0, x1, y1) around every marker-coloured component of a decimated copy of the frame."""
+def coarse_windows(image: np.ndarray, cfg: MarkerConfig) -> list[tuple[tuple[int, int, int, int], tuple[float, float]]]:
+    """Windows (x0, y0, x1, y1) and rough centres around every marker-coloured component of a decimated copy."""
     s = cfg.step
     h, w = image.shape[:2]
     small = cv2.resize(image, (w // s, h // s), interpolation=cv2.INTER_NEAREST) if s > 1 else image
     mask = _hsv_mask(small, cfg)
-    n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    n, _, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
     pad = s + 4
     out = []
     for i in range(1, n):
@@ -54,7 +54,8 @@ def coarse_windows(image: np.ndarray, cfg: MarkerConfig) -> list[tuple[int, int,
         size = max(bw, bh) * s
         if size < cfg.min_diameter_px * 0.5 or size > cfg.max_diameter_px * 1.5 + 2 * s:
             continue
-        out.append((max(0, x * s - pad), max(0, y * s - pad), min(w, (x + bw) * s + pad), min(h, (y + bh) * s + pad)))
+        window = (max(0, x * s - pad), max(0, y * s - pad), min(w, (x + bw) * s + pad), min(h, (y + bh) * s + pad))
+        out.append((window, (float(cents[i][0] * s), float(cents[i][1] * s))))
     return out
 
 
@@ -111,13 +112,14 @@ def find_blobs(image: np.ndarray, cfg: MarkerConfig, axis: np.ndarray | None = N
     """Every marker-like blob of the frame (full-frame search)."""
     axis = cfg.chroma_axis() if axis is None else axis
     blobs = []
-    for win in coarse_windows(image, cfg):
-        b = refine_blob(image, win, cfg, axis)
+    for win, centre in coarse_windows(image, cfg):
+        # near=centre: a window may also hold part of a neighbour; refine the component it was made for.
+        b = refine_blob(image, win, cfg, axis, near=centre)
         if b is None:        # the blob touched the window edge: try once with a wider window
             x0, y0, x1, y1 = win
             m = 8
             b = refine_blob(image, (max(0, x0 - m), max(0, y0 - m), min(image.shape[1], x1 + m),
-                                    min(image.shape[0], y1 + m)), cfg, axis)
+                                    min(image.shape[0], y1 + m)), cfg, axis, near=centre)
         if b is not None and not any(abs(b.x - o.x) < 1 and abs(b.y - o.y) < 1 for o in blobs):
             blobs.append(b)
     return blobs
