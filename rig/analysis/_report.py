@@ -208,7 +208,7 @@ def render_html(a: Analysis, images: list[tuple[Path, str]]) -> str:
                          _fmt(st["max_error_percent"], 2)])
     parts += ["<h2>Measured vs model</h2>",
               f"<p>{html.escape(s['percent_error_definition'])}.</p>",
-              _table(["joint", "frames", "n", "RMS (deg)", "max |err| (deg)", "max % error"], rows)]
+              _table(["joint", "direction", "frames", "RMS (deg)", "max |err| (deg)", "max % error"], rows)]
     rows = []
     for j in (1, 2, 3):
         h, b = s["hysteresis"][f"theta{j}"], s["backlash"][f"theta{j}"]
