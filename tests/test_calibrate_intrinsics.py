@@ -149,8 +149,9 @@ def _opencv_baseline(pattern, board, images, size):
             pts = cv2.cornerSubPix(image, pts, (11, 11), (-1, -1),
                                    (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 1e-3))
             o = board.object_points()
-        elif pattern == "circles":
-            ok, pts = cv2.findCirclesGrid(image, (board.cols, board.rows), flags=cv2.CALIB_CB_SYMMETRIC_GRID)
+        elif pattern in ("circles", "acircles"):
+            flag = cv2.CALIB_CB_SYMMETRIC_GRID if pattern == "circles" else cv2.CALIB_CB_ASYMMETRIC_GRID
+            ok, pts = cv2.findCirclesGrid(image, (board.cols, board.rows), flags=flag)
             assert ok
             o = board.object_points()
         else:
@@ -163,7 +164,7 @@ def _opencv_baseline(pattern, board, images, size):
     return rms, K
 
 
-@pytest.mark.parametrize("pattern", ["chessboard", "charuco", "circles"])
+@pytest.mark.parametrize("pattern", list(BOARDS))
 def test_our_pipeline_agrees_with_opencv_calibratecamera_and_is_at_least_as_good(pattern, renders, camera):
     board, images = renders[pattern]
     ours = calibrate_views(board, _views(board, images), camera.image_size)
