@@ -151,6 +151,8 @@ def test_a_sim_run_gives_back_its_injected_backlash_and_as_built_design(sim_data
     design = {k: v for k, v in check["variables"].items() if k[0] in "dp"}
     assert len(design) == 8 and all(v["identified"] for v in design.values())
     assert sum(v["within_ci"] for v in design.values()) >= 7, design
+    for key, nominal in (("l1", 44.0), ("l2", 27.0), ("l3", 20.0)):   # the sim's links are nominal
+        assert s["link_lengths_mm"][key]["mean"] == pytest.approx(nominal, abs=0.05)
 
 
 def test_redetection_of_a_sim_run_reproduces_the_recorded_angles(sim_dataset):

@@ -82,10 +82,39 @@ class Analysis:
             "hysteresis": {k: public(v) for k, v in self.hysteresis.items()},
             "backlash": {k: public(v) for k, v in self.backlash.items()},
             "identification": ident.to_json() if ident is not None else None,
+            "link_lengths_mm": self.link_lengths(),
             "truth_errors": self.truth_errors,
             "truth_check": self.truth_check(),
             "skipped": list(self.problems),
         }
+        return result
+
+    def link_lengths(self) -> dict | None:
+        """l1, l2, l3 as measured: marker distances J1-J2, J2-J3, J3-TIP on the plane (needs the calibration).
+
+        The fit holds the lengths at the design's; this is the direct check of them (and of the vision).
+        """
+        cal = self.calibration
+        if cal is None or getattr(cal, "plane", None) is None:
+            return None
+        f = self.frames
+        pts = {}
+        for n in ("J1", "J2", "J3", "TIP"):
+            px = f[[f"{n}_x", f"{n}_y"]].to_numpy(float)
+            out = np.full_like(px, np.nan)
+            ok = np.isfinite(px).all(axis=1)
+            if ok.any():
+                out[ok] = cal.pixel_to_plane(px[ok])
+            pts[n] = out
+        result = {}
+        for key, (a, b), nominal in (("l1", ("J1", "J2"), self.design.l1), ("l2", ("J2", "J3"), self.design.l2),
+                                     ("l3", ("J3", "TIP"), self.design.l3)):
+            d = np.hypot(*(pts[b] - pts[a]).T)
+            d = d[np.isfinite(d)]
+            result[key] = ({"nominal": nominal, "mean": float(np.mean(d)), "std": float(np.std(d)),
+                            "deviation": float(np.mean(d) - nominal), "frames": int(d.size)}
+                           if d.size else {"nominal": nominal, "mean": None, "std": None, "deviation": None,
+                                           "frames": 0})
         return result
 
     def truth_check(self) -> dict | None:

@@ -239,6 +239,12 @@ def render_html(a: Analysis, images: list[tuple[Path, str]]) -> str:
                   "variance; 'prior' rows are not determined by these data and stay near nominal.</p>",
                   _table(["variable", "nominal", "identified", "deviation", "95 % CI", "data share", "identified",
                           "truth", "truth in CI"], rows)]
+    if s["link_lengths_mm"]:
+        rows = [[k, _fmt(v["nominal"]), _fmt(v["mean"]), _fmt(v["std"]), _fmt(v["deviation"]), v["frames"]]
+                for k, v in s["link_lengths_mm"].items()]
+        parts += ["<h2>Link lengths from the markers</h2>",
+                  "<p>Distances J1-J2, J2-J3, J3-TIP on the calibrated plane; the fit holds these at nominal.</p>",
+                  _table(["link", "nominal (mm)", "measured mean", "std", "deviation", "frames"], rows)]
     if s["truth_errors"]:
         rows = [[k, v.get("frames"), _fmt(v.get("rms_error_deg", v.get("rms_error_mm"))),
                  _fmt(v.get("max_abs_error_deg")), _fmt(v.get("mean_error_deg"))] for k, v in s["truth_errors"].items()]
