@@ -11,7 +11,7 @@ import datetime as _dt
 import math
 from pathlib import Path
 
-from rig.errors import CalibrationError, ConfigError
+from rig.errors import CalibrationError, ConfigError, DatasetError
 from rig.hardware._clock import MonotonicClock, VirtualClock
 from rig.run._config import check_config
 from rig.run._plan import plan_from_config
@@ -108,6 +108,9 @@ def run_experiment(cfg: dict, *, sim: bool, fast: bool = False, port: str | None
     """Check everything, build the rig, run the configured profile, return the result (dataset closed)."""
     design, geometry = check_config(cfg)
     plan = plan_from_config(cfg["profile"])
+    out_dir = Path(out_dir) if out_dir else default_out_dir()
+    if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
+        raise DatasetError(f"{out_dir}: output directory exists and is not empty; choose another --out")
     if fast and not sim:
         raise ConfigError("--fast runs the simulation faster than real time; it needs --sim")
     clock = VirtualClock() if fast else MonotonicClock()
@@ -120,15 +123,20 @@ def run_experiment(cfg: dict, *, sim: bool, fast: bool = False, port: str | None
             raise ConfigError("give --port PORT (a serial device or URL) or --sim for the simulated rig")
         actuator, camera, calibration, truth, sources = build_real_rig(
             cfg, clock, port=port, camera_spec=camera_spec, calibration_path=calibration_path)
-    from rig.vision._detector import MarkerDetector
-    detector = MarkerDetector(calibration, design, _marker_config(cfg))
-    duration = duration_s if duration_s is not None else float(cfg["profile"]["duration_s"])
-    if not (math.isfinite(duration) and duration > 0):
-        raise ConfigError(f"--duration {duration!r} must be > 0 seconds")
-    runner = Runner(config=cfg, design=design, geometry=geometry, actuator=actuator, camera=camera,
-                    calibration=calibration, detector=detector, out_dir=out_dir or default_out_dir(), clock=clock,
-                    truth=truth, duration_s=duration, rerun_spawn=spawn, rerun_connect=connect_url,
-                    on_frame=on_frame, write_bytes=write_bytes, sources=sources)
-    if prepare is not None:   # tests: inject faults into the assembled parts
-        prepare(runner)
+    try:
+        from rig.vision._detector import MarkerDetector
+        detector = MarkerDetector(calibration, design, _marker_config(cfg))
+        duration = duration_s if duration_s is not None else float(cfg["profile"]["duration_s"])
+        if not (math.isfinite(duration) and duration > 0):
+            raise ConfigError(f"--duration {duration!r} must be > 0 seconds")
+        runner = Runner(config=cfg, design=design, geometry=geometry, actuator=actuator, camera=camera,
+                        calibration=calibration, detector=detector, out_dir=out_dir, clock=clock,
+                        truth=truth, duration_s=duration, rerun_spawn=spawn, rerun_connect=connect_url,
+                        on_frame=on_frame, write_bytes=write_bytes, sources=sources)
+        if prepare is not None:   # tests: inject faults into the assembled parts
+            prepare(runner)
+    except BaseException:
+        camera.close()
+        actuator.close()
+        raise
     return runner.run(plan)

@@ -148,17 +148,15 @@ class Runner:
         }
 
     def run(self, plan) -> RunResult:
-        rec = self.config["recording"]
-        kw = {} if self.write_bytes is None else {"write_bytes": self.write_bytes}
-        self.writer = DatasetWriter(self.out_dir, self._manifest(), png_compression=int(rec["png_compression"]),
-                                    frame_format=str(rec["frame_format"]),
-                                    image_workers=int(rec["image_workers"]),
-                                    flush_interval_s=float(rec["flush_interval_s"]), **kw)
-        self.log = RunLog(path=self.out_dir / "recording.rrd", spawn=self.rerun_spawn,
-                          connect_url=self.rerun_connect, recording_id=self.writer.manifest["uid"],
-                          image_every=int(rec["rerun_image_every"]), jpeg_quality=int(rec["rerun_jpeg_quality"]))
-        self.log.log_static(run_info=f"# rig run {self.writer.manifest['uid']}\n\n"
-                                     f"design `{self.design.name}`, sources {self.sources}")
+        try:
+            self._open_outputs()
+        except BaseException:
+            for part in (self.actuator, self.camera):   # nothing moved yet: release the port and the camera
+                try:
+                    part.close()
+                except Exception:  # noqa: BLE001
+                    pass
+            raise
         self.t0 = self.clock.now()
         status, reason = "complete", "profile finished"
         old_signals = self._install_signals()
@@ -185,6 +183,19 @@ class Runner:
         if stopped:
             reason = f"{reason}; {stopped}" if status != "complete" else reason
         return self._close(status, reason)
+
+    def _open_outputs(self) -> None:
+        rec = self.config["recording"]
+        kw = {} if self.write_bytes is None else {"write_bytes": self.write_bytes}
+        self.writer = DatasetWriter(self.out_dir, self._manifest(), png_compression=int(rec["png_compression"]),
+                                    frame_format=str(rec["frame_format"]),
+                                    image_workers=int(rec["image_workers"]),
+                                    flush_interval_s=float(rec["flush_interval_s"]), **kw)
+        self.log = RunLog(path=self.out_dir / "recording.rrd", spawn=self.rerun_spawn,
+                          connect_url=self.rerun_connect, recording_id=self.writer.manifest["uid"],
+                          image_every=int(rec["rerun_image_every"]), jpeg_quality=int(rec["rerun_jpeg_quality"]))
+        self.log.log_static(run_info=f"# rig run {self.writer.manifest['uid']}\n\n"
+                                     f"design `{self.design.name}`, sources {self.sources}")
 
     def _connect(self) -> None:
         act = self.actuator

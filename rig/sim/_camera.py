@@ -52,6 +52,12 @@ class SimCamera(CameraSource):
         self._render_pool: ThreadPoolExecutor | None = None
         self._ahead: tuple[int, float, dict, Future] | None = None   # virtual clock: the next frame, rendering
         self._held: BaseException | None = None
+        self._started = False
+
+    def _start(self) -> None:
+        """The camera starts exposing at the first read (so no frame predates the run)."""
+        self._started = True
+        self._t0 = self.clock.now()
         if self.threaded:
             self._thread = threading.Thread(target=self._capture_loop, name="rig-sim-camera", daemon=True)
             self._thread.start()
@@ -110,6 +116,8 @@ class SimCamera(CameraSource):
     def read(self) -> CameraFrame | None:
         if self.lost:
             raise DeviceUnavailable(f"{self.source}: the camera stopped delivering frames")
+        if not self._started:
+            self._start()
         if not self.threaded:
             if self._held is not None:
                 exc, self._held = self._held, None
