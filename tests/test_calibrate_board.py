@@ -93,3 +93,16 @@ def test_live_capture_keeps_a_frame_only_when_it_adds_coverage_or_tilt(camera):
     assert state.kept == 3 and state.found == 6 and state.seen == 7
     assert "still missing" in state.status(10)
     assert len(views) == 3
+
+
+def test_a_legacy_charuco_board_read_with_the_current_layout_names_the_fix(camera):
+    # OpenCV's own failure here is silent (markers found, zero corners); ours names the flag.
+    legacy = make_board("charuco", "9x6", 20, 15, legacy=True)
+    image = render_board(camera, legacy, *board_pose(camera, legacy, (400, 250), 10.0, 5.0, 0.0, fill=0.6))
+    detector = BoardDetector(make_board("charuco", "9x6", 20, 15))
+    assert detector.detect(image) is None
+    assert "add --legacy" in detector.last_failure
+    detector = BoardDetector(legacy)
+    assert detector.detect(image).complete and detector.last_failure is None
+    detector = BoardDetector(make_board("charuco", "9x6", 20, 15, "DICT_4X4_50"))
+    assert detector.detect(image) is None and "add --legacy" not in (detector.last_failure or "")

@@ -234,6 +234,7 @@ class BoardDetector:
         self.board = board
         self.thorough = thorough          # chessboard: try the slower sector-based detector when the fast one fails
         self.min_charuco_corners = min_charuco_corners
+        self.last_failure: str | None = None   # why the last detect() found nothing, when it can tell
         self._all = board.object_points()
         if board.pattern == "charuco":
             self._charuco_board = board.charuco()
@@ -245,6 +246,7 @@ class BoardDetector:
 
     def detect(self, image: np.ndarray) -> BoardDetection | None:
         """The board in ``image`` (gray or BGR), or None when it is not there (or too little of it, ChArUco)."""
+        self.last_failure = None
         gray = to_gray(image)
         b = self.board
         if b.pattern == "chessboard":
@@ -316,15 +318,39 @@ class BoardDetector:
         return None
 
     def _charuco_detect(self, gray):
-        corners, ids, _marker_corners, _marker_ids = self._charuco.detectBoard(gray)
+        corners, ids, marker_corners, marker_ids = self._charuco.detectBoard(gray)
+        n_markers = 0 if marker_ids is None else len(marker_ids)
         if ids is None or len(ids) < self.min_charuco_corners:
+            if (ids is None or len(ids) == 0) and n_markers >= 4:
+                self.last_failure = self._charuco_mismatch(gray, n_markers)
+            else:
+                self.last_failure = f"{0 if ids is None else len(ids)} ChArUco corners found, need " \
+                                    f"{self.min_charuco_corners}"
             return None
         ids = ids.reshape(-1).astype(int)
         if self._charuco_board.checkCharucoCornersCollinear(ids):
+            self.last_failure = "the ChArUco corners found lie on one line"
             return None
         # The window must stay clear of the markers: they sit (square - marker) / 2 from each corner.
         reach = 0.8 * (self.board.square_mm - self.board.marker_mm) / (2 * self.board.square_mm)
         corners = _refine_corners(gray, corners.reshape(-1, 2), (self.board.cols - 1, self.board.rows - 1), ids,
                                   reach)
-        return BoardDetection(corners, self._all[ids].copy(), ids,
-                         len(ids) == len(self._all))
+        return BoardDetection(corners, self._all[ids].copy(), ids, len(ids) == len(self._all))
+
+    def _charuco_mismatch(self, gray, n_markers: int) -> str:
+        """Markers seen but no corners: OpenCV's silent sign of a board definition that does not match."""
+        b = self.board
+        if b.rows % 2 == 0:
+            # OpenCV 4.6 changed the layout of even-row boards: the markers still decode under the other layout,
+            # the corners do not. Try it, to name the fix for sure.
+            other = cv2.aruco.CharucoBoard((b.cols, b.rows), float(b.square_mm), float(b.marker_mm),
+                                           aruco_dictionary(b.dictionary))
+            other.setLegacyPattern(not b.legacy)
+            _c, ids, _mc, _mi = cv2.aruco.CharucoDetector(other, self._charuco.getCharucoParameters(),
+                                                          self._charuco.getDetectorParameters()).detectBoard(gray)
+            if ids is not None and len(ids) >= self.min_charuco_corners:
+                return (f"{n_markers} ArUco markers but no ChArUco corners: the board uses the "
+                        f"{'current' if b.legacy else 'legacy (OpenCV < 4.6, calib.io)'} layout; "
+                        f"{'drop' if b.legacy else 'add'} --legacy")
+        return (f"{n_markers} ArUco markers but no ChArUco corners: check --size {b.size_text} (squares) and "
+                f"--dictionary {b.dictionary}")

@@ -90,7 +90,9 @@ def detect_images(paths, board: Board, progress=None) -> tuple[list[View], list[
                                                           f"was {size[0]}x{size[1]}; use one camera mode"})
         else:
             det = detector.detect(image)
-            if det is None:
+            if det is None and detector.last_failure:
+                rejected.append({"path": str(path), "reason": detector.last_failure})
+            elif det is None:
                 rejected.append({"path": str(path), "reason": f"no {board.size_text} {board.pattern} found; check "
                                  f"--pattern and --size ({size_hint(board)}) or retake it with the whole board "
                                  f"in view"})
