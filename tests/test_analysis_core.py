@@ -146,3 +146,17 @@ def test_truncated_table_without_telemetry_still_fits_the_linkage():
     assert "rb_mm" not in a.identification.variables
     assert a.backlash["theta2"]["gap"] == pytest.approx(BACKLASH_DEG[2], rel=0.2)
     assert math.isnan(a.frames["theta1_model_deg"].iloc[0])
+
+
+def test_frames_with_missing_markers_count_as_invalid_and_the_rest_is_still_analysed():
+    df, nominal, crank, truth = synthetic_frames(seed=7)
+    rng = np.random.default_rng(0)
+    lost = rng.random(len(df)) < 0.3
+    df.loc[lost, "theta3_deg"] = np.nan           # TIP occluded: θ3 unknown, θ1, θ2 still measured
+    df.loc[lost, "missing"] = "TIP"
+    a = analyze_frames(df, nominal, crank, truth=truth)
+    s = a.summary()
+    assert s["valid_frames"] == len(df) - int(lost.sum())
+    assert s["theta2"]["frames"] == len(df) and s["theta3"]["frames"] == len(df) - int(lost.sum())
+    assert a.backlash["theta3"]["gap"] == pytest.approx(BACKLASH_DEG[3], rel=0.2)
+    assert any("without all three measured angles" in p for p in a.problems)
