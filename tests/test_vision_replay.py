@@ -172,8 +172,8 @@ def test_a_blob_at_the_right_distance_but_off_every_pose_of_the_model_is_not_nam
     assert len(find_blobs(image, MarkerDetector(CAL, DESIGN).config)) == 3
     d = MarkerDetector(CAL, DESIGN).detect(image)
     assert sorted(d.markers) == ["J1", "J2"] and d.missing == ["J3", "TIP"]
-    loose = MarkerDetector(CAL, DESIGN, MarkerDetector(CAL, DESIGN).config.replace(path_tol_mm=500.0))
-    assert "J3" in loose.detect(image).markers      # only the model-path gate kept it out
+    loose = MarkerDetector(CAL, DESIGN, MarkerDetector(CAL, DESIGN).config.replace(path_tol_mm=500.0, bend_tol_deg=90.0))
+    assert "J3" in loose.detect(image).markers      # only the model gates (path, bends) kept it out
 
 
 def test_explicit_angles_off_the_model_path_as_with_backlash_are_measured_frame_by_frame():

@@ -91,6 +91,7 @@ class MarkerDetector:
         self._offset_cache: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}   # 1 mm cell → offset, jac
         self._track: _Track | None = None
         self._paths: dict[str, np.ndarray] | None = None   # model paths of J2, J3, TIP (plane mm), lazily
+        self._bends = None                                  # model (θ2−θ1, θ3−θ2) curve, lazily
         self._unanchored = False                      # last full search found only a partial chain, no calibration
         self._j1_locked: np.ndarray | None = None     # uncalibrated: J1's pseudo-mm position once seen
         self._scale: float | None = None              # uncalibrated: px per (pseudo) mm
@@ -159,13 +160,29 @@ class MarkerDetector:
             predict_tol = 3 * float(np.max(tol))
         allowed = self._near_model_paths(pts[keep]) if self._planar else None
         ids = assign(pts[keep], self._lengths, tol, j1_prior=j1_prior, j1_tol=j1_tol, predicted=predicted,
-                     predict_tol=predict_tol, flexion_sign=sign, allowed=allowed)
+                     predict_tol=predict_tol, flexion_sign=sign, allowed=allowed, bends=self._model_bends())
         if not self._planar and j1_prior is None and len(ids) < 4:
             # Without a calibration and before J1 was ever seen in a full chain, a partial chain has no anchor:
             # any pair of blobs at the right distance would do. Report them missing rather than guess.
             self._unanchored = True
             return {}
         return {n: blobs[keep[i]] for n, i in ids.items()}
+
+    def _model_bends(self):
+        """The design's (θ2−θ1, θ3−θ2) curve over its stroke (and some margin), with the tolerance for a chain.
+
+        In the plane (calibrated) the tolerance covers backlash and as-built deviations; in the raw image it also
+        covers the foreshortening of angles by the plane's tilt.
+        """
+        if self._bends is None:
+            from rig.model._kinematics import assembly_range, forward
+            lo, hi = assembly_range(self.design)
+            th1 = np.radians(np.arange(max(lo, -10.0) + 1e-6, min(hi, self.design.theta1_end + 15.0), 0.25))
+            pose = forward(self.design, th1, check=False)
+            ok = np.isfinite(pose.theta2) & np.isfinite(pose.theta3)
+            tol = np.radians(self.config.bend_tol_deg * (1.0 if self._planar else 2.0))
+            self._bends = (pose.theta2[ok] - pose.theta1[ok], pose.theta3[ok] - pose.theta2[ok], tol)
+        return self._bends
 
     def _near_model_paths(self, plane_pts: np.ndarray) -> dict[str, np.ndarray]:
         """Per marker, which points lie within ``path_tol_mm`` of the path the design's model sweeps for it.

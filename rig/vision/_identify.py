@@ -21,7 +21,7 @@ _RANGE_ONLY_COST = 12.0
 def assign(points: np.ndarray, lengths: tuple[float, float, float], tol, *,
            j1_prior: np.ndarray | None, j1_tol: float, predicted: dict[str, np.ndarray] | None = None,
            predict_tol: float = 0.0, flexion_sign: float | None = 1.0,
-           allowed: dict[str, np.ndarray] | None = None) -> dict[str, int]:
+           allowed: dict[str, np.ndarray] | None = None, bends=None) -> dict[str, int]:
     """Best assignment name → index into ``points`` (N, 2); names left out are missing.
 
     ``tol`` is the link-length tolerance in the units of ``points`` (one number, or one per link); ``flexion_sign`` +1 means relative joint
@@ -29,10 +29,13 @@ def assign(points: np.ndarray, lengths: tuple[float, float, float], tol, *,
     are tried and the cheaper chain wins (each chain bends one way only).
     ``predicted`` (from tracking) adds a cost for straying from each marker's predicted position.
     ``allowed``: per name, a boolean mask of the points that may take it (e.g. near the model's path of J3).
+    ``bends``: (β1, β2) arrays (rad) of the relative joint angles θ2−θ1, θ3−θ2 the linkage can take, with a
+    tolerance ``(.., .., tol_rad)``: a chain whose bends are off that curve is rejected (scale- and rotation-free,
+    so it also holds without a calibration).
     """
     # Uncalibrated (mirrored-or-not image, pseudo-mm): no naming across a gap, and no lone markers.
     kw = dict(j1_prior=j1_prior, j1_tol=j1_tol, predicted=predicted, predict_tol=predict_tol,
-              strict=flexion_sign is None, allowed=allowed or {})
+              strict=flexion_sign is None, allowed=allowed or {}, bends=bends)
     if flexion_sign is None:
         a = _assign(points, lengths, tol, flexion_sign=1.0, **kw)
         b = _assign(points, lengths, tol, flexion_sign=-1.0, **kw)
@@ -47,7 +50,32 @@ def _lone(j: int, ids: dict, j1_anchored: bool) -> bool:
     return not ((j > 0 and NAMES[j - 1] in ids) or (j < 3 and NAMES[j + 1] in ids))
 
 
-def _assign(points, lengths, tol, *, j1_prior, j1_tol, predicted, predict_tol, flexion_sign, strict, allowed):
+def _bend_cost(named: dict[str, np.ndarray], sign: float, bends) -> float:
+    """How far the chain's relative joint angles lie from the model's (β1, β2) curve: (dev / (tol/3))², inf past tol.
+
+    With only one bend measurable it must lie within the model's range of that bend (cost 0 inside).
+    """
+    b1_curve, b2_curve, tol = bends
+
+    def bend(a, b, c):
+        if not all(n in named for n in (a, b, c)):
+            return None
+        u, v = named[b] - named[a], named[c] - named[b]
+        return sign * np.arctan2(u[0] * v[1] - u[1] * v[0], u @ v)
+    b1, b2 = bend("J1", "J2", "J3"), bend("J2", "J3", "TIP")
+    if b1 is not None and b2 is not None:
+        dev = float(np.min(np.maximum(np.abs(b1_curve - b1), np.abs(b2_curve - b2))))
+    elif b1 is not None:
+        dev = max(0.0, b1_curve.min() - b1, b1 - b1_curve.max())
+    elif b2 is not None:
+        dev = max(0.0, b2_curve.min() - b2, b2 - b2_curve.max())
+    else:
+        return 0.0
+    return (3 * dev / tol) ** 2 if dev <= tol else np.inf
+
+
+def _assign(points, lengths, tol, *, j1_prior, j1_tol, predicted, predict_tol, flexion_sign, strict, allowed,
+            bends):
     n = len(points)
     tols = np.broadcast_to(np.asarray(tol, float), (3,))
     best = {"cost": np.inf, "ids": {}}
@@ -71,6 +99,10 @@ def _assign(points, lengths, tol, *, j1_prior, j1_tol, predicted, predict_tol, f
         if k == 4:
             if strict and any(_lone(j, ids, j1_prior is not None) for j, nm in enumerate(NAMES) if nm in ids):
                 return
+            if bends is not None:
+                cost += _bend_cost({nm: points[i] for nm, i in ids.items()}, flexion_sign, bends)
+                if cost >= best["cost"]:
+                    return
             best["cost"], best["ids"] = cost, dict(ids)
             return
         name = NAMES[k]
