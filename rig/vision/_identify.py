@@ -3,8 +3,11 @@
 Positions are compared in the plane (mm) when there is a calibration, otherwise in "pseudo-mm" (pixels divided by
 the marker's apparent scale, with a relative tolerance). The chain J1 → J2 → J3 → TIP must match the design's link
 lengths l1, l2, l3; J1 is fixed (near the plane origin when calibrated, near its locked position when tracking);
-relative joint angles must be plausible. A marker may be missing: it then costs a fixed penalty larger than any
-gated match, so a present marker is always preferred, but a blob that fits no link is never taken.
+the chain bends one way, and its relative joint angles (θ2−θ1, θ3−θ2) must lie near the design's curve of them;
+with a calibration each marker must also lie near the path the model sweeps for it (the caller's ``allowed``).
+A marker may be missing: it then costs a fixed penalty larger than any gated match, so a present marker is always
+preferred, but a blob that fits no link is never taken. The search is a small branch-and-bound over the few
+candidates; costs are squared residuals in units of a third of each tolerance.
 """
 
 from __future__ import annotations
