@@ -228,9 +228,16 @@ def board_cmd(
              f"{(board.cols - 1) * printed.square_mm * (2 if board.pattern == 'acircles' else 1):.1f} mm")
     info = {"out": str(printed.path), "width_mm": printed.width_mm, "height_mm": printed.height_mm,
             "square_mm": printed.square_mm, "dpi": dpi, "board": board.to_dict(), "check": check}
+    notes = []
     if abs(printed.square_mm - board.square_mm) > 1e-6:
-        info["note"] = (f"squares are whole pixels at {dpi:g} dpi: {printed.square_mm:.3f} mm, not "
-                        f"{board.square_mm:g}; use the measured size for --square")
+        notes.append(f"squares are whole pixels at {dpi:g} dpi: {printed.square_mm:.3f} mm, not "
+                     f"{board.square_mm:g}; use the measured size for --square")
+    w, h = sorted((printed.width_mm, printed.height_mm))
+    if w > 210 or h > 297:
+        notes.append(f"the page ({printed.width_mm:.1f} x {printed.height_mm:.1f} mm) is larger than A4 "
+                     f"(210 x 297 mm): print on A3 or use a smaller --margin or --square")
+    if notes:
+        info["note"] = "; ".join(notes)
     if json_out:
         emit_json(info)
         return
