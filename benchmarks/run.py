@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import math
 import shutil
 import tempfile
 import time
@@ -54,7 +55,7 @@ def run_benchmark(seconds: float = 5.0, fast_seconds: float = 10.0) -> dict:
         fast_wall = time.perf_counter() - t
         s = rt.summary
         fps_target = float(cfg["sim"]["fps"])
-        expected = int(seconds * fps_target) + 1
+        expected = math.ceil(seconds * fps_target - 1e-9)   # frames at t in [0, seconds)
         return {
             "width": 1280, "height": 720, "fps_target": fps_target,
             "realtime_seconds": seconds, "realtime_frames": rt.frames, "realtime_expected_frames": expected,

@@ -75,11 +75,11 @@ def test_a_full_disk_is_reported_as_a_dataset_error_and_the_dataset_says_failed(
     written = []
 
     def write_bytes(path, data):
-        if path.suffix == ".png" and len(written) >= 3:
+        if path.suffix == ".bmp" and len(written) >= 3:
             raise OSError(errno.ENOSPC, "No space left on device", str(path))
         with open(path, "wb") as fh:
             fh.write(data)
-        if path.suffix == ".png":
+        if path.suffix == ".bmp":
             written.append(path)
 
     w = DatasetWriter(tmp_path / "ds", {}, write_bytes=write_bytes, image_workers=1)
@@ -157,9 +157,10 @@ def test_the_rerun_recording_holds_the_rig_entity_paths(tmp_path):
             "/rig/actuator/position", "/rig/events"} <= paths
 
 
-def test_frames_can_be_stored_as_bmp_and_read_back_losslessly(tmp_path):
-    w = DatasetWriter(tmp_path / "ds", {}, frame_format="bmp")
+@pytest.mark.parametrize("fmt, level", [("bmp", 0), ("png", 0), ("png", 6)])
+def test_frames_are_stored_losslessly_as_bmp_or_png(tmp_path, fmt, level):
+    w = DatasetWriter(tmp_path / "ds", {}, frame_format=fmt, png_compression=level)
     w.add_frame(_row(0), _image(0))
     w.close("complete")
     ds = open_dataset(tmp_path / "ds")
-    assert ds.frames.loc[0, "image"] == "frames/000000.bmp" and np.array_equal(ds.read_image(0), _image(0))
+    assert ds.frames.loc[0, "image"] == f"frames/000000.{fmt}" and np.array_equal(ds.read_image(0), _image(0))

@@ -56,7 +56,7 @@ def test_a_full_disk_stops_the_run_safely_and_says_so(tmp_path):
     images = []
 
     def write_bytes(path, data):
-        if path.suffix == ".png":
+        if path.suffix in (".bmp", ".png"):
             if len(images) >= 15:
                 raise OSError(errno.ENOSPC, "No space left on device", str(path))
             images.append(path)

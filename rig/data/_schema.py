@@ -4,7 +4,7 @@ A dataset is a directory::
 
     manifest.json              schema, uid, start/stop, status and reason, versions, configuration, calibration,
                                design, actuator geometry, sources, counts, (sim) truth; replaced atomically
-    frames/000000.png ...      lossless camera frames (BGR PNG), one per captured frame
+    frames/000000.bmp ...      lossless camera frames (BMP by default, or PNG), one per captured frame
     tables/<table>.parquet     merged table, written on close
     tables/<table>/part-*.parquet  closed part files flushed while running (a killed run keeps them)
     recording.rrd              the Rerun recording of the run

@@ -98,7 +98,7 @@ class DatasetWriter:
     running, :meth:`raise_if_failed` to learn about a failed background write, and :meth:`close` exactly once."""
 
     def __init__(self, path: str | Path, manifest: dict, *, flush_rows: int = 600, flush_interval_s: float = 1.0,
-                 png_compression: int = 0, frame_format: str = "png", image_workers: int = 2,
+                 png_compression: int = 0, frame_format: str = "bmp", image_workers: int = 2,
                  max_pending_images: int = 240,
                  write_bytes=atomic_write_bytes) -> None:
         self.path = Path(path)
@@ -109,15 +109,14 @@ class DatasetWriter:
         self._write_bytes = write_bytes
         self._flush_rows = int(flush_rows)
         self._flush_interval_s = float(flush_interval_s)
-        # PNG level 0 without filtering is ~4 ms a 720p frame (level 1+ is 30-90 ms here): live recording stays
-        # lossless and cheap; a higher level trades CPU for a ~2x smaller file.
+        # Lossless either way. BMP (the default) is ~1.4 ms a 720p frame; PNG level 0 without filtering ~5.7 ms
+        # (same 2.7 MB, plus a CRC); PNG level 1+ halves the size for 30-130 ms, too slow for 60 fps on 2 cores.
         self._png_params = [int(__import__("cv2").IMWRITE_PNG_COMPRESSION), int(png_compression)]
         if png_compression == 0:
             import cv2
             self._png_params += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
         if frame_format not in ("png", "bmp"):
             raise DatasetError(f"frame format {frame_format!r} must be 'png' or 'bmp'")
-        # BMP: as lossless and as big as PNG level 0, ~4x cheaper to encode, but no CRC to catch corruption
         self._ext = f".{frame_format}"
         if frame_format == "bmp":
             self._png_params = []

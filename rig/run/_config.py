@@ -44,8 +44,8 @@ DEFAULTS: dict = {
         "duration_s": 10.0,                 # the run stops (complete) after this; --duration overrides
     },
     "recording": {
-        "frame_format": "png",              # png | bmp (same size as PNG level 0, 4x cheaper, no CRC)
-        "png_compression": 0,               # 0: ~4 ms a 720p frame, 2.7 MB; 1-9: 30-130 ms, ~1.3 MB
+        "frame_format": "bmp",              # bmp: ~1.4 ms a 720p frame, 2.7 MB | png (CRC-checked, compressible)
+        "png_compression": 0,               # png only. 0: ~5.7 ms, 2.7 MB; 1-9: 30-130 ms, ~1.2-1.4 MB
         "image_workers": 2,
         "flush_interval_s": 1.0,
         "rerun_image_every": 6,             # every Nth frame image into the .rrd (0: none), JPEG
