@@ -88,7 +88,8 @@ def _print_summary(result) -> None:
 def run_cmd(
     sim: Annotated[bool, typer.Option("--sim", help="the simulated rig: in-process actuator, linkage plant, "
                                                     "synthetic camera")] = False,
-    port: Annotated[Optional[str], typer.Option("--port", help="actuator serial port or URL (serial://, simavr://, sim://)")] = None,
+    port: Annotated[Optional[str], typer.Option("--port", help="actuator serial port or URL (serial://, simavr://, "
+                                                               "sim://); with --sim it replaces the in-process actuator")] = None,
     camera: Annotated[Optional[str], typer.Option("--camera", help="camera: device INDEX, video FILE, "
                                                                    "image PATTERN (%06d) or glob")] = None,
     calibration: Annotated[Optional[Path], typer.Option("--calibration", help="calibration file (rig calibrate)")] = None,
@@ -109,11 +110,14 @@ def run_cmd(
         raise ConfigError("give --sim for the simulated rig, or --port PORT --camera ... --calibration FILE")
     if port and port.startswith("sim://") and not sim:
         log("note: --port sim:// drives the simulated actuator; the camera must still be real (--camera)")
+    if sim and camera:
+        from rig.errors import ConfigError
+        raise ConfigError("--camera is for the real rig; --sim uses the synthetic camera (drop one of them)")
     cfg = load_config(config)
     dur = duration if duration is not None else float(cfg["profile"]["duration_s"])
     bar = _Progress(dur, enabled=progress and sys.stderr.isatty())
     try:
-        result = run_experiment(cfg, sim=sim, fast=fast, port=port if not sim else None, camera_spec=camera,
+        result = run_experiment(cfg, sim=sim, fast=fast, port=port, camera_spec=camera,
                                 calibration_path=str(calibration) if calibration else None, out_dir=out,
                                 duration_s=duration, spawn=spawn, connect_url=connect, on_frame=bar)
     finally:

@@ -42,8 +42,11 @@ def _check_calibration(calibration, image_size, where: str) -> None:
                                f"delivers {tuple(image_size)}; calibrate this camera or set camera.width/height")
 
 
-def build_sim_rig(cfg: dict, design, geometry, clock, *, calibration=None):
-    """(actuator, camera, calibration, truth, sources) of the simulated rig."""
+def build_sim_rig(cfg: dict, design, geometry, clock, *, calibration=None, actuator_url: str | None = None):
+    """(actuator, camera, calibration, truth, sources) of the simulated rig.
+
+    ``actuator_url`` (``--sim --port URL``) swaps the in-process actuator for another, e.g. the real firmware in
+    simavr (``simavr://``); the camera then sees the rod where the actuator's telemetry says it is."""
     from rig.hardware._open import open_actuator
     from rig.sim._camera import SimCamera
     from rig.sim._linkage import LinkagePlant, PlantSpec
@@ -61,13 +64,18 @@ def build_sim_rig(cfg: dict, design, geometry, clock, *, calibration=None):
     except TypeError as exc:
         raise ConfigError(f"{cfg.get('source', 'config')}: [sim.render]: {exc}") from None
     renderer = Renderer(calibration, plant.design, conditions, seed=int(sim["seed"]))
-    actuator = open_actuator(sim["actuator_url"], clock=clock)
-    # the camera sees the rod where it really is (the plant's truth), not the potentiometer's reading
+    actuator = open_actuator(actuator_url or sim["actuator_url"], clock=clock)
+    if hasattr(actuator, "plant"):   # in-process twin: the camera sees the rod where it really is
+        def stroke_mm():
+            return actuator.plant.rod_um / 1000.0
+    else:                            # firmware in simavr: its plant lives in the harness; use the telemetry
+        def stroke_mm():
+            return actuator.status().position_mm
     fps = float(sim["fps"])
     interval = float(cfg["profile"]["capture_interval_s"])
     if interval > 0:   # a camera triggered at the capture interval, as the paper's
         fps = min(fps, 1.0 / interval)
-    camera = SimCamera(renderer, plant, lambda: actuator.plant.rod_um / 1000.0, clock, fps=fps)
+    camera = SimCamera(renderer, plant, stroke_mm, clock, fps=fps)
     truth = plant.truth()
     truth["render"] = dict(sim["render"])
     sources = {"actuator": actuator.source, "camera": camera.source, "linkage": "sim-linkage://as-built",
@@ -117,7 +125,8 @@ def run_experiment(cfg: dict, *, sim: bool, fast: bool = False, port: str | None
     if sim:
         from rig.vision import load_calibration
         cal = load_calibration(calibration_path) if calibration_path else None
-        actuator, camera, calibration, truth, sources = build_sim_rig(cfg, design, geometry, clock, calibration=cal)
+        actuator, camera, calibration, truth, sources = build_sim_rig(cfg, design, geometry, clock, calibration=cal,
+                                                                      actuator_url=port)
     else:
         if not port:
             raise ConfigError("give --port PORT (a serial device or URL) or --sim for the simulated rig")

@@ -1,0 +1,33 @@
+"""`rig run` with the real firmware in the loop: the simulated camera and linkage, the actuator firmware ELF in simavr.
+
+Skipped when the AVR toolchain/simavr are missing and CI is unset; a failure when CI is set.
+"""
+
+import pytest
+
+from rig.data import open_dataset
+from rig.run import config_from_dict, run_experiment
+
+pytestmark = [pytest.mark.simavr, pytest.mark.timeout(120)]
+
+try:
+    from fixtures_firmware import build_firmware, skip_or_fail_without_toolchain
+except ImportError:  # pragma: no cover
+    from tests.fixtures_firmware import build_firmware, skip_or_fail_without_toolchain  # type: ignore[no-redef]
+
+
+def test_a_real_time_run_drives_the_real_firmware_in_simavr_and_records_a_complete_dataset(tmp_path):
+    skip_or_fail_without_toolchain()
+    build_firmware()
+    cfg = config_from_dict({"sim": {"fps": 20.0, "render": {"noise_sigma": 1.0}},
+                            "profile": {"to_mm": 4.0, "speed_mm_s": 4.0, "hold_s": 0.2}}, "<test>")
+    result = run_experiment(cfg, sim=True, port="simavr://?start-mm=0", out_dir=tmp_path / "ds", duration_s=3.0)
+    assert result.status == "complete", result.reason
+    ds = open_dataset(tmp_path / "ds")
+    assert ds.manifest["sources"]["actuator"].startswith("simavr://")
+    assert ds.manifest["firmware"]["protocol"] is not None
+    assert len(ds.frames) >= 50 and result.dropped_frames <= 3
+    f = ds.frames
+    assert f["theta1_deg"].max() > 15.0                 # the linkage really moved (4 mm of stroke ≈ 19°)
+    assert set(ds.telemetry["state"]) >= {"MOVING"}
+    assert ds.events["detail"].str.contains("actuator stopped").any()
