@@ -27,10 +27,12 @@ def run_vision_benchmark(frames: int = 120, repeats: int = 5, seed: int = 0) -> 
     renderer = Renderer(cal, design, RenderConditions(noise_sigma=2.0, blur_px=2.0, distractors=4), seed=seed)
     pose = forward(design, np.radians(np.linspace(0.0, 37.0, frames)))
     rendered, render_s = [], []
+    c0 = time.process_time()
     for i in range(frames):
         t0 = time.perf_counter()
         rendered.append(renderer.render(pose.theta1[i], pose.theta2[i], pose.theta3[i]))
         render_s.append(time.perf_counter() - t0)
+    render_cpu_ms = (time.process_time() - c0) / frames * 1e3
     render_ms = float(np.median(render_s) * 1e3)        # median: robust to load spikes from elsewhere
     images = [f.image for f in rendered]
     h, w = images[0].shape[:2]
@@ -66,12 +68,15 @@ def run_vision_benchmark(frames: int = 120, repeats: int = 5, seed: int = 0) -> 
             blob.detect(mask)
 
     # Interleaved passes, best of each: a load spike from elsewhere hits all three alike.
+    # CPU time of this process too: on a machine shared with other jobs it is the steadier figure.
     best = {"full": np.inf, "tracked": np.inf, "baseline": np.inf}
+    cpu = dict(best)
     for _ in range(repeats):
         for key, fn in (("full", full), ("tracked", tracked), ("baseline", baseline)):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             fn()
             best[key] = min(best[key], time.perf_counter() - t)
+            cpu[key] = min(cpu[key], time.process_time() - c)
     fps_full = frames / best["full"]
     fps_tracked = (frames - 1) / best["tracked"]       # the first frame of each pass is a full search
     fps_base = frames / best["baseline"]
@@ -87,7 +92,9 @@ def run_vision_benchmark(frames: int = 120, repeats: int = 5, seed: int = 0) -> 
         "width": w, "height": h, "frames": frames,
         "full_over_baseline": fps_full / fps_base, "tracked_over_baseline": fps_tracked / fps_base,
         "tracked_over_full": fps_tracked / fps_full, "tracked_fraction": tracked_count[0] / (frames - 1),
-        "render_ms": render_ms, "centroid_rms_px": float(np.sqrt(np.mean(np.sum(errs ** 2, axis=1)))),
+        "cpu_fps_full_frame": frames / cpu["full"], "cpu_fps_tracked": (frames - 1) / cpu["tracked"],
+        "cpu_baseline_fps": frames / cpu["baseline"],
+        "render_ms": render_ms, "render_cpu_ms": render_cpu_ms, "centroid_rms_px": float(np.sqrt(np.mean(np.sum(errs ** 2, axis=1)))),
         "targets": {"fps_full_frame": 300, "fps_tracked": 1500, "render_ms": 6.0},
         "threads": 1, "conditions": "noise 2 DN, blur 2 px, 4 distractors",
     }
