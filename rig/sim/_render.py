@@ -119,20 +119,27 @@ def linkage_points(design: Design, theta1: float, theta2: float, theta3: float) 
             "C2B": j3 + design.d4 * e(theta3 - p4 - np.pi / 2)}
 
 
-def _stadium(a, b, half_width, n_arc=10) -> np.ndarray:
-    """Outline (N, 2) of a bar with rounded ends from a to b (plane mm)."""
+_ARC = np.linspace(-np.pi / 2, np.pi / 2, 10)                         # half circle, for bar ends
+_HALF = np.column_stack([np.cos(_ARC), np.sin(_ARC)])
+_RINGS: dict[int, np.ndarray] = {}
+
+
+def _stadium(a, b, half_width) -> np.ndarray:
+    """Outline (20, 2) of a bar with rounded ends from a to b (plane mm)."""
     a, b = np.asarray(a, float), np.asarray(b, float)
     d = b - a
-    ang = np.arctan2(d[1], d[0])
-    t = np.linspace(-np.pi / 2, np.pi / 2, n_arc)
-    end_b = b + half_width * np.column_stack([np.cos(ang + t), np.sin(ang + t)])
-    end_a = a + half_width * np.column_stack([np.cos(ang + np.pi + t), np.sin(ang + np.pi + t)])
-    return np.vstack([end_b, end_a])
+    cs = np.array([d[0], d[1]]) / max(np.hypot(d[0], d[1]), 1e-12)
+    rot = np.array([[cs[0], -cs[1]], [cs[1], cs[0]]])          # unit x → bar direction
+    half = _HALF @ rot.T * half_width
+    return np.vstack([b + half, a - half])
 
 
 def _circle(c, r, n=24) -> np.ndarray:
-    t = np.linspace(0, 2 * np.pi, n, endpoint=False)
-    return np.asarray(c, float) + r * np.column_stack([np.cos(t), np.sin(t)])
+    ring = _RINGS.get(n)
+    if ring is None:
+        t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+        ring = _RINGS[n] = np.column_stack([np.cos(t), np.sin(t)])
+    return np.asarray(c, float) + r * ring
 
 
 def _edge_coverage(s_px: np.ndarray, nx: np.ndarray, ny: np.ndarray) -> np.ndarray:
@@ -301,8 +308,11 @@ class Renderer:
         ] + [(_circle(pts[n], c.pivot_diameter_mm / 2, 12), _PIVOT_BGR) for n in ("C1A", "C1B", "C2A", "C2B")]
         # One projection call for every outline of the frame.
         sizes = [len(s) for s, _ in shapes]
-        all_px = self._project(np.vstack([s for s, _ in shapes]))
-        marker_px = self._project(np.array([pts[n] for n in MARKER_NAMES]))
+        r_mm = c.marker_diameter_mm / 2
+        discs = [_circle(pts[n], r_mm * 1.05, 8) for n in MARKER_NAMES]
+        proj = self._project(np.vstack([s for s, _ in shapes] + discs + [np.array([pts[n] for n in MARKER_NAMES])]))
+        n_shape = sum(sizes)
+        all_px, disc_px, marker_px = proj[:n_shape], proj[n_shape:-4].reshape(4, 8, 2), proj[-4:]
         visible = {n: bool(0 <= u < self.width and 0 <= v < self.height and n not in c.occlude)
                    for n, (u, v) in zip(MARKER_NAMES, marker_px)}
         # The moving parts go into a premultiplied colour layer C with coverage A over an ROI, which is blurred
@@ -311,7 +321,7 @@ class Renderer:
         x0, y0 = np.maximum(np.floor(all_px.min(axis=0)).astype(int) - margin, 0)
         x1, y1 = np.minimum(np.ceil(all_px.max(axis=0)).astype(int) + margin + 1, [self.width, self.height])
         if x1 > x0 and y1 > y0:
-            self._draw_moving(img, (x0, y0, x1, y1), shapes, sizes, all_px, marker_px, pts)
+            self._draw_moving(img, (x0, y0, x1, y1), shapes, sizes, all_px, marker_px, disc_px, pts)
         if self._noise_bank is not None:
             bank, pad = self._noise_bank
             pos, neg = bank[int(self.rng.integers(len(bank)))]
@@ -322,7 +332,7 @@ class Renderer:
         truth = {n: (float(u), float(v)) for n, (u, v) in zip(MARKER_NAMES, marker_px)}
         return Frame(img, truth, visible, (float(theta1), float(theta2), float(theta3)), pts)
 
-    def _draw_moving(self, img, roi_box, shapes, sizes, all_px, marker_px, pts) -> None:
+    def _draw_moving(self, img, roi_box, shapes, sizes, all_px, marker_px, disc_px, pts) -> None:
         c = self.conditions
         x0, y0, x1, y1 = roi_box
         h, w = y1 - y0, x1 - x0
@@ -339,8 +349,8 @@ class Renderer:
             start += n
         C = col8.astype(np.float32)
         A = cov8.astype(np.float32) * np.float32(1 / 255)
-        for name in MARKER_NAMES:
-            hit = self._disc_coverage(pts[name], c.marker_diameter_mm / 2)
+        for name, outline in zip(MARKER_NAMES, disc_px):
+            hit = self._disc_coverage(pts[name], c.marker_diameter_mm / 2, outline)
             if hit is None:
                 continue
             (wx0, wy0, wx1, wy1), cover = hit
@@ -368,8 +378,12 @@ class Renderer:
             C = cv2.filter2D(C, -1, self._blur_kernel, borderType=cv2.BORDER_CONSTANT)
             A = cv2.filter2D(A, -1, self._blur_kernel, borderType=cv2.BORDER_CONSTANT)
         roi = img[y0:y1, x0:x1]
-        out = roi.astype(np.float32) * (1 - A)[..., None] + C
-        roi[:] = np.clip(out + 0.5, 0, 255).astype(np.uint8)
+        out = roi.astype(np.float32)
+        out *= (1 - A)[..., None]
+        out += C
+        out += 0.5
+        np.clip(out, 0, 255, out=out)
+        roi[:] = out
 
     def render_theta1(self, theta1: float) -> Frame:
         """A frame at the model's pose for joint-1 angle ``theta1`` (rad)."""
@@ -377,9 +391,12 @@ class Renderer:
         pose = forward(self.design, np.array([theta1]))
         return self.render(float(pose.theta1[0]), float(pose.theta2[0]), float(pose.theta3[0]))
 
-    def _disc_coverage(self, centre_mm, radius_mm: float):
-        """((x0, y0, x1, y1), coverage) of a plane disc: exact box-filter area of each pixel inside its edge."""
-        outline = self._project(_circle(centre_mm, radius_mm * 1.05, 8))
+    def _disc_coverage(self, centre_mm, radius_mm: float, outline_px=None):
+        """((x0, y0, x1, y1), coverage) of a plane disc: exact box-filter area of each pixel inside its edge.
+
+        ``outline_px``: the projection of an 8-point outline at 1.05 radius, if the caller has it (sets the ROI).
+        """
+        outline = self._project(_circle(centre_mm, radius_mm * 1.05, 8)) if outline_px is None else outline_px
         x0, y0 = np.floor(outline.min(axis=0)).astype(int) - 2
         x1, y1 = np.ceil(outline.max(axis=0)).astype(int) + 3
         x0, y0 = max(x0, 0), max(y0, 0)
