@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 from rig.data import DatasetWriter, RunLog
 from rig.data._rerun import MEASURED_COLOR, MODEL_COLOR
@@ -181,7 +182,7 @@ class Runner:
             for sig, handler in old_signals.items():
                 signal.signal(sig, handler)
         if stopped:
-            reason = f"{reason}; {stopped}" if status != "complete" else reason
+            reason = f"{reason}; {stopped}"
         return self._close(status, reason)
 
     def _open_outputs(self) -> None:
@@ -444,7 +445,6 @@ class Runner:
             self.log.close()
         except Exception as exc:  # noqa: BLE001
             reason = f"{reason}; rerun recording not closed cleanly ({exc})"
-        import pandas as pd
         summary = run_summary(pd.DataFrame(self._summary_rows, columns=_SUMMARY_COLUMNS), self.min_model_deg)
         if self.processing_s:
             ms = np.asarray(self.processing_s) * 1000
