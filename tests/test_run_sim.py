@@ -53,7 +53,7 @@ def test_measured_angles_follow_the_simulated_truth_closely(sim_run):
         err = f[f"theta{j}_deg"] - f[f"truth_theta{j}_deg"]
         assert np.sqrt(np.mean(err**2)) < 0.3, j     # the software's own error, far below the rig's
     # telemetry aligned to frame times: within a few tenths of a mm of the rod's true position
-    assert np.nanmax(np.abs(f["stroke_mm"] - f["truth_stroke_mm"])) < 0.3
+    assert np.sqrt(np.mean((f["stroke_mm"] - f["truth_stroke_mm"]) ** 2)) < 0.02
 
 
 def test_model_comparison_shows_the_as_built_discrepancy_but_stays_within_the_papers_ten_percent(sim_run):

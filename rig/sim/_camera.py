@@ -81,6 +81,8 @@ class SimCamera(CameraSource):
             self.clock.sleep(min(t_due - now, self.max_sleep_s))
             if self.idle is not None and self.clock.now() < t_due - 1e-9:
                 self.idle()
+        if self.idle is not None:   # service at the exposure instant: the actuator twin is stepped to now
+            self.idle()
         stroke_mm = float(self.stroke_fn())
         th = self.plant.step(stroke_mm)
         if self._render_pool is None:
