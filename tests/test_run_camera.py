@@ -75,10 +75,10 @@ def test_the_sim_camera_on_a_virtual_clock_delivers_every_frame_on_schedule_and_
     cam.close()
     assert [f.t_s for f in frames] == pytest.approx([0.0, 0.1, 0.2, 0.3])
     assert all(f.dropped == 0 for f in frames)
-    # between frames the rig is serviced every 20 ms of virtual time (at a frame time the caller's own loop does it)
+    # the rig is serviced at every exposure instant and every 20 ms of virtual time in between
     frame_times = {round(f.t_s, 9) for f in frames}
-    assert not frame_times & {round(t, 9) for t in calls}
-    assert len(calls) >= 4 * 4 and np.diff(calls).max() <= 2 * 0.02 + 1e-9
+    assert frame_times <= {round(t, 9) for t in calls}
+    assert np.diff(calls).max() <= 0.02 + 1e-9
 
 
 def test_the_threaded_sim_camera_counts_frames_lost_when_the_reader_falls_behind():

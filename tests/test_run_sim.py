@@ -27,7 +27,7 @@ def test_a_fast_sim_run_completes_and_records_every_frame_of_its_duration(sim_ru
     assert list(ds.frames.columns) == list(FRAME_COLUMNS)
     assert np.allclose(np.diff(ds.frames["t_s"]), 1 / 30)
     phases = ds.frames["phase"].tolist()
-    assert {"home", "extend", "hold", "retract"} <= set(phases)
+    assert {"extend", "hold", "retract"} <= set(phases)   # (the sim actuator starts at from_mm: no homing move)
     assert phases.index("extend") < phases.index("hold") < phases.index("retract")
 
 
