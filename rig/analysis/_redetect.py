@@ -90,7 +90,9 @@ def redetect(dataset_path: str | Path, *, calibration_path: str | Path | None = 
         problems.append("re-detection without a calibration: no angles (give --calibration FILE)")
     frames = ds.frames.copy()
     rows = list(zip(frames["frame"].astype(int).tolist(), frames["image"].fillna("").astype(str).tolist()))
-    chunks = [rows[i:i + chunk_frames] for i in range(0, len(rows), chunk_frames)]
+    # At least chunk_frames a chunk, and no more than ~4 chunks a process: each chunk re-opens the dataset.
+    size = max(chunk_frames, math.ceil(len(rows) / (4 * max(1, jobs))))
+    chunks = [rows[i:i + size] for i in range(0, len(rows), size)]
     args = [(str(dataset_path), str(calibration_path) if calibration_path else None,
              str(marker_config_path) if marker_config_path else None, chunk) for chunk in chunks]
     results: list[dict] = []
