@@ -109,8 +109,10 @@ class Runner:
         self.tol_mm = float(config["actuator"]["settle_tolerance_mm"])
         self.move_timeout_s = float(config["actuator"]["move_timeout_s"])
         self._stop_request: str | None = None
-        self._tel = deque(maxlen=256)        # (t_host_s, position_mm) for frame alignment
+        self._tel = deque(maxlen=256)        # (measurement time on the rig clock, position_mm) for frame alignment
+        self._offsets = deque(maxlen=100)    # recent t_host − t_device (≈ 2 s of telemetry)
         self._latest_tel = None
+        self._last_device_t: float | None = None
         self.frames = 0
         self.dropped = 0
         self.errors_pct = {2: [], 3: []}
@@ -313,7 +315,7 @@ class Runner:
     def _record_telemetry(self, tels) -> None:
         rows = []
         for tel in tels:
-            self._tel.append((tel.t_host_s, tel.position_mm))
+            self._tel.append((self._measured_at(tel), tel.position_mm))
             t = tel.t_host_s - self.t0
             state = getattr(tel.state, "name", str(tel.state))
             rows.append({"t_s": t, "device_t_s": tel.t_device_s, "position_mm": tel.position_mm,
@@ -323,8 +325,19 @@ class Runner:
             self._latest_tel = tels[-1]
             self.writer.add_telemetry(rows)
 
+    def _measured_at(self, tel) -> float:
+        """When a telemetry sample was measured, on the rig clock: device time + the smallest recent host−device
+        offset. Host receipt times carry the reader's scheduling jitter; the device clock does not, and the minimum
+        over ~2 s tracks drift between the clocks. A firmware reset (device time going back) restarts the window."""
+        if self._tel and self._last_device_t is not None and tel.t_device_s < self._last_device_t:
+            self._offsets.clear()
+        self._last_device_t = tel.t_device_s
+        self._offsets.append(tel.t_host_s - tel.t_device_s)
+        return tel.t_device_s + min(self._offsets)
+
     def _stroke_at(self, t: float) -> float:
-        """Actuator position at time t: linear interpolation of telemetry (≤ 50 ms extrapolation past the last)."""
+        """Actuator position at time t: linear interpolation of telemetry by measurement time (≤ 50 ms
+        extrapolation past the last sample)."""
         if not self._tel:
             return math.nan
         ts = np.fromiter((a for a, _ in self._tel), float)
