@@ -6,7 +6,7 @@ The dataset: a real `rig run --sim --fast` recording (``source_s`` seconds: rend
 extended to ``frames`` frames by repeating its frames (hard links, so 10,000 distinct files but ~2.7 MB x the
 source's frames on disk instead of 27 GB; a periodic extend/retract profile repeats its poses anyway). The files
 come from the page cache: the figure is the CPU cost of decoding + detection + analysis, not disk throughput
-(uncompressed 720p PNG at 2.7 MB/frame needs ~450 MB/s from disk for 60 s).
+(lossless 720p frames are 2.7 MB: 10,000 of them need ~450 MB/s from disk to be read in 60 s).
 
 Figures, all in the same run: the full re-detection + analysis with ``jobs`` processes (the target), the same on a
 slice with one process (the baseline: per-frame cost and the speedup of the pool), and the analysis of the recorded
