@@ -144,10 +144,8 @@ def test_a_sim_run_gives_back_its_injected_backlash_and_as_built_design(sim_data
     assert r.returncode == 0, r.stderr
     s = json.loads(r.stdout)
     check = s["truth_check"]
-    for key in ("theta2", "theta3"):
+    for key in ("theta1", "theta2", "theta3"):
         assert check["backlash"][key]["relative_error"] < 0.2, check["backlash"][key]
-    # θ1's estimate carries the sim camera's sample-and-hold timing (docs/analysis.md, known limits): reported only
-    assert check["backlash"]["theta1"]["estimate"] is not None
     design = {k: v for k, v in check["variables"].items() if k[0] in "dp"}
     assert len(design) == 8 and all(v["identified"] for v in design.values())
     assert sum(v["within_ci"] for v in design.values()) >= 7, design
