@@ -101,7 +101,9 @@ def _detect_with_progress(paths, board):
 def _live(camera, board, target, max_frames, save_frames):
     from rich.console import Console
 
-    from rig.vision._calibrate_live import camera_frames, collect_views, open_camera
+    from rig.hardware import MonotonicClock
+    from rig.hardware._camera import open_camera
+    from rig.vision._calibrate_live import camera_frames, collect_views
     console = Console(stderr=True)
     last = [0]
 
@@ -110,7 +112,7 @@ def _live(camera, board, target, max_frames, save_frames):
             last[0] = state.seen
             console.print(("[green]+[/green] " if kept else "  ") + state.status(target), highlight=False)
 
-    cap = open_camera(camera)
+    cap = open_camera(camera, MonotonicClock())
     log(f"rig: live calibration from camera {camera}: move the board over the whole image and tilt it both ways "
         f"(Ctrl-C to stop and calibrate)")
     views, state = collect_views(camera_frames(cap, max_frames), board, target, max_frames, status,

@@ -19,7 +19,7 @@ DARK, LIGHT, BACKGROUND = 25.0, 225.0, 110.0   # printed black / white paper / t
 
 
 @dataclass
-class SimCamera:
+class BoardCamera:
     """A pinhole camera with OpenCV distortion; ``image_size`` is (width, height)."""
 
     camera_matrix: np.ndarray
@@ -48,12 +48,12 @@ class SimCamera:
         return img.reshape(-1, 2)
 
 
-def default_camera(image_size=(960, 600), supersample: int = 3) -> SimCamera:
+def default_camera(image_size=(960, 600), supersample: int = 3) -> BoardCamera:
     """A webcam-like camera with clear barrel distortion and a slightly off-centre principal point."""
     w, h = image_size
     K = np.array([[0.95 * w, 0, 0.5 * w + 7.3], [0, 0.95 * w * 1.002, 0.5 * h - 4.6], [0, 0, 1.0]])
     dist = np.array([-0.21, 0.09, 0.0008, -0.0005, -0.02])
-    return SimCamera(K, dist, (w, h), supersample)
+    return BoardCamera(K, dist, (w, h), supersample)
 
 
 _TEXTURES: dict[tuple, tuple[BoardTexture, np.ndarray]] = {}
@@ -71,7 +71,7 @@ def _texture(board: Board, px_per_mm: float) -> tuple[BoardTexture, np.ndarray]:
     return _TEXTURES[key]
 
 
-def render_board(camera: SimCamera, board: Board, rvec, tvec, *, noise_sigma: float = 0.0, blur_px: float = 0.0,
+def render_board(camera: BoardCamera, board: Board, rvec, tvec, *, noise_sigma: float = 0.0, blur_px: float = 0.0,
                  occluders=(), seed: int | None = None, texture_px_per_mm: float | None = None) -> np.ndarray:
     """Gray uint8 image of ``board`` at pose (rvec, tvec) (board mm → camera mm, like solvePnP).
 
@@ -90,7 +90,7 @@ def render_board(camera: SimCamera, board: Board, rvec, tvec, *, noise_sigma: fl
                           seed=seed, paper=paper)
 
 
-def render_texture(camera: SimCamera, tex: BoardTexture, rvec, tvec, *, noise_sigma: float = 0.0,
+def render_texture(camera: BoardCamera, tex: BoardTexture, rvec, tvec, *, noise_sigma: float = 0.0,
                    blur_px: float = 0.0, occluders=(), seed: int | None = None,
                    paper: np.ndarray | None = None) -> np.ndarray:
     """Gray uint8 image of any planar texture (e.g. reference markers on a stand) at pose (rvec, tvec)."""
@@ -151,7 +151,7 @@ def _rot(axis: str, deg: float) -> np.ndarray:
     return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
 
 
-def board_pose(camera: SimCamera, board: Board, center_px, tilt_x_deg: float, tilt_y_deg: float,
+def board_pose(camera: BoardCamera, board: Board, center_px, tilt_x_deg: float, tilt_y_deg: float,
                roll_deg: float, fill: float = 0.6) -> tuple[np.ndarray, np.ndarray]:
     """A pose putting the board's centre on pixel ``center_px``, tilted, its width about ``fill`` of the image."""
     x0, y0, x1, y1 = board.extent_mm()
@@ -164,7 +164,7 @@ def board_pose(camera: SimCamera, board: Board, center_px, tilt_x_deg: float, ti
     return cv2.Rodrigues(R)[0].reshape(3), t
 
 
-def sample_views(camera: SimCamera, board: Board, n: int, seed: int = 0, margin_px: float = 12.0,
+def sample_views(camera: BoardCamera, board: Board, n: int, seed: int = 0, margin_px: float = 12.0,
                  max_tilt_deg: float = 35.0, fill=(0.45, 0.75)) -> list[tuple[np.ndarray, np.ndarray]]:
     """``n`` varied poses (tilts up to ``max_tilt_deg``, spread over the image) with the whole board in view."""
     rng = np.random.default_rng(seed)

@@ -13,7 +13,6 @@ from typing import Callable, Iterable
 import cv2
 import numpy as np
 
-from rig.errors import DeviceUnavailable
 from rig.vision._board import Board, BoardDetector
 from rig.vision._calibrate import COVERAGE_GRID, View, coverage_cells, tilt_bin, view_tilt_deg
 
@@ -96,30 +95,15 @@ def collect_views(frames: Iterable[np.ndarray], board: Board, target_views: int 
     return views, state
 
 
-def open_camera(spec: str) -> cv2.VideoCapture:
-    """``cv2.VideoCapture`` of a device index ("0") or a video file / image-sequence pattern ("f%03d.png")."""
-    source = int(spec) if str(spec).isdigit() else str(spec)
-    level = cv2.utils.logging.getLogLevel()
-    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)   # our one line replaces OpenCV's warnings
-    try:
-        cap = cv2.VideoCapture(source)
-    finally:
-        cv2.utils.logging.setLogLevel(level)
-    if not cap.isOpened():
-        raise DeviceUnavailable(f"--camera {spec}: cannot open it; check the index (ls /dev/video*), that no other "
-                                f"program holds the camera, or give a video file")
-    return cap
-
-
-def camera_frames(cap: cv2.VideoCapture, max_frames: int | None = None):
-    """Frames from an open capture until it ends (or ``max_frames``); releases it at the end."""
+def camera_frames(camera, max_frames: int | None = None):
+    """Images from a :mod:`rig.hardware` camera source until it ends (or ``max_frames``); closes it at the end."""
     try:
         n = 0
         while max_frames is None or n < max_frames:
-            ok, frame = cap.read()
-            if not ok:
+            frame = camera.read()
+            if frame is None:
                 break
             n += 1
-            yield frame
+            yield frame.image
     finally:
-        cap.release()
+        camera.close()
