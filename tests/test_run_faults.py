@@ -112,3 +112,16 @@ def test_kill_9_leaves_a_dataset_readable_up_to_the_last_flush(tmp_path):
     assert len(ds.frames) > 0
     assert ds.frames["frame"].tolist() == list(range(len(ds.frames)))
     assert ds.read_image(0) is not None
+
+
+def test_an_actuator_stall_fails_the_run_with_the_fault_and_keeps_what_was_recorded(tmp_path):
+    from rig.run import config_from_dict
+    cfg = config_from_dict({"sim": {"fps": 30.0, "actuator_url": "sim://?start_mm=0&stall_at_mm=3"}}, "<test>")
+    holder = {}
+    result = run_experiment(cfg, sim=True, fast=True, out_dir=tmp_path / "ds", duration_s=5.0,
+                            prepare=lambda r: holder.setdefault("runner", r))
+    assert result.status == "failed" and "fault" in result.reason.lower() and "STALL" in result.reason.upper()
+    ds = open_dataset(tmp_path / "ds")
+    assert ds.status == "failed" and len(ds.frames) == result.frames > 10
+    assert ds.frames["stroke_mm"].max() < 3.2                 # the rod never got past the obstacle
+    assert holder["runner"].actuator.firmware.output == 0
