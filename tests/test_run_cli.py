@@ -75,3 +75,17 @@ def test_the_real_rig_path_runs_with_a_replayed_camera_and_a_serial_url(tmp_path
     assert len(ds.frames) == 12 and ds.manifest["sources"]["camera"].startswith("glob://")
     assert ds.truth is None and ds.frames["truth_theta1_deg"].isna().all()
     assert abs(ds.frames["theta1_deg"].iloc[-1] - 0.55 * 180 / 3.14159265) < 0.3
+
+
+def test_a_calibration_for_another_image_size_is_refused_before_anything_moves(tmp_path):
+    import cv2
+    import numpy as np
+
+    from rig.sim._render import default_sim_calibration
+    default_sim_calibration().save(tmp_path / "cal.json")                 # 1280x720
+    cv2.imwrite(str(tmp_path / "f0.png"), np.zeros((360, 640, 3), np.uint8))
+    p = _rig("run", "--port", "sim://", "--camera", str(tmp_path / "f*.png"), "--calibration",
+             str(tmp_path / "cal.json"), "--out", str(tmp_path / "ds"))
+    assert p.returncode == 2 and "(1280, 720)" in p.stderr and "(640, 360)" in p.stderr
+    assert len([line for line in p.stderr.splitlines() if line.strip()]) == 1
+    assert not (tmp_path / "ds").exists()

@@ -15,7 +15,7 @@ from typing import Annotated, Optional
 import typer
 
 from rig.cli import app, bench_app
-from rig.cli._common import emit_json, log
+from rig.cli._common import emit_json
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="print one JSON object on stdout")]
 EXIT = {"complete": 0, "failed": 1, "aborted": 130}
@@ -108,8 +108,6 @@ def run_cmd(
     if not sim and not port:
         from rig.errors import ConfigError
         raise ConfigError("give --sim for the simulated rig, or --port PORT --camera ... --calibration FILE")
-    if port and port.startswith("sim://") and not sim:
-        log("note: --port sim:// drives the simulated actuator; the camera must still be real (--camera)")
     if sim and camera:
         from rig.errors import ConfigError
         raise ConfigError("--camera is for the real rig; --sim uses the synthetic camera (drop one of them)")

@@ -112,6 +112,18 @@ class ImageFolderCamera(CameraSource):
         if not self._files:
             raise DeviceUnavailable(f"no image matches {pattern!r}; check the path and the glob")
         self._index = 0
+        self._size: tuple[int, int] | None = None
+
+    @property
+    def image_size(self):
+        """(width, height) of the first image (the sequence is expected not to change size)."""
+        import cv2
+        if self._size is None:
+            first = cv2.imread(self._files[0], cv2.IMREAD_COLOR)
+            if first is None:
+                raise VisionError(f"{self._files[0]}: not a readable image")
+            self._size = (first.shape[1], first.shape[0])
+        return self._size
 
     def read(self) -> CameraFrame | None:
         import cv2
