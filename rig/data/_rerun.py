@@ -105,18 +105,19 @@ class RunLog:
         if self._unflushed >= self.series_flush:
             self.flush_series()
 
-    def log_image(self, image: np.ndarray) -> None:
-        """The camera frame (BGR), every ``image_every``-th call."""
+    def log_image(self, image: np.ndarray) -> bool:
+        """The camera frame (BGR), every ``image_every``-th call; True if this one was logged."""
         self._images += 1
         if self.image_every == 0 or (self._images - 1) % self.image_every:
-            return
+            return False
         if self.jpeg_quality:
             import cv2
             ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(self.jpeg_quality)])
             if ok:
                 self.rec.log("rig/camera/image", rr.EncodedImage(contents=buf.tobytes(), media_type="image/jpeg"))
-                return
+                return True
         self.rec.log("rig/camera/image", rr.Image(image, color_model="BGR"))
+        return True
 
     def _add_shapes(self, path: str, kind: str, items: list) -> None:
         buf = self._shapes.setdefault(path, {"kind": kind, "frames": [], "times": [], "items": []})

@@ -382,12 +382,15 @@ class Runner:
     def _log_frame(self, frame, t_rel, det, th, model, stroke, cmd_mm) -> None:
         log = self.log
         log.set_frame(self.frames, t_rel)
-        log.log_image(frame.image)
+        image_logged = log.log_image(frame.image)
         log.log_markers(det.markers)
         chain = [det.markers[n] for n in POINTS if n in det.markers]
         log.log_linkage("rig/camera/linkage", [np.array(chain)] if len(chain) >= 2 else [], MEASURED_COLOR)
         theta1 = th[0] if math.isfinite(th[0]) else model[0]
-        if self.calibration is not None and self.calibration.plane is not None and math.isfinite(theta1):
+        # the model reprojected onto the image: an overlay, so at the image rate (a projection costs ~2 ms a frame
+        # when the GIL is contended by the camera and writer threads)
+        if image_logged and self.calibration is not None and self.calibration.plane is not None \
+                and math.isfinite(theta1):
             pose = forward(self.design, math.radians(theta1), check=False)
             pts = {k: np.asarray(v, float).reshape(2) for k, v in pose.points.items()}
             if all(np.all(np.isfinite(p)) for p in pts.values()):
