@@ -5,7 +5,7 @@ Entity paths follow the rig (``rig/camera/image``, ``rig/camera/markers``, ``rig
 ``time`` (s since run start, the run's one clock); telemetry also carries ``device_time``. The blueprint is code.
 Sinks: a file (the dataset's ``recording.rrd``), optionally a live viewer (``spawn``: started bound to 127.0.0.1,
 or ``connect_url``). Images are big (2.7 MB raw at 720p): every ``image_every``-th frame goes to Rerun as a JPEG
-(OpenCV encoder, ~3 ms); the lossless frames are in the dataset. Everything else (markers, linkages, angles,
+(OpenCV encoder, ~3 ms, in a worker thread); the lossless frames are in the dataset. Everything else (markers, linkages, angles,
 errors, telemetry) is buffered and sent as columns (``send_columns``) every ``series_flush`` frames: one call per
 entity instead of one per frame (each call costs ~0.5 ms on a busy 2-core machine) keeps logging inside the
 16.7 ms frame budget; a live viewer sees those with up to ``series_flush`` frames of delay.
@@ -16,6 +16,8 @@ from __future__ import annotations
 import shutil
 import socket
 import subprocess
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -70,6 +72,8 @@ class RunLog:
         if sinks:
             self.rec.set_sinks(*sinks, default_blueprint=blueprint())
         self._images = 0
+        self._image_pool: ThreadPoolExecutor | None = None
+        self._image_jobs: deque = deque()
         self.series_flush = 30
         self._frame_nr, self._t_s = 0, 0.0
         self._series: dict[str, tuple[list, list, list]] = {}       # path -> frame numbers, times, values
@@ -110,14 +114,23 @@ class RunLog:
         self._images += 1
         if self.image_every == 0 or (self._images - 1) % self.image_every:
             return False
-        if self.jpeg_quality:
-            import cv2
-            ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(self.jpeg_quality)])
-            if ok:
-                self.rec.log("rig/camera/image", rr.EncodedImage(contents=buf.tobytes(), media_type="image/jpeg"))
-                return True
+        if self.jpeg_quality:   # encoded and sent by a worker thread, with explicit times (timelines are per thread)
+            if self._image_pool is None:
+                self._image_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rig-rerun-images")
+            self._image_jobs.append(self._image_pool.submit(self._send_jpeg, image, self._frame_nr, self._t_s))
+            while self._image_jobs and self._image_jobs[0].done():
+                self._image_jobs.popleft().result()
+            return True
         self.rec.log("rig/camera/image", rr.Image(image, color_model="BGR"))
         return True
+
+    def _send_jpeg(self, image: np.ndarray, frame_nr: int, t_s: float) -> None:
+        import cv2
+        ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(self.jpeg_quality)])
+        if ok:
+            self.rec.send_columns("rig/camera/image", indexes=[rr.TimeColumn("frame", sequence=[frame_nr]),
+                                                               rr.TimeColumn("time", duration=[t_s])],
+                                  columns=rr.EncodedImage.columns(blob=[buf.tobytes()], media_type=["image/jpeg"]))
 
     def _add_shapes(self, path: str, kind: str, items: list) -> None:
         buf = self._shapes.setdefault(path, {"kind": kind, "frames": [], "times": [], "items": []})
@@ -191,6 +204,8 @@ class RunLog:
 
     def close(self) -> None:
         try:
+            if self._image_pool is not None:
+                self._image_pool.shutdown(wait=True)
             self.flush_series()
             self.rec.flush(timeout_sec=10.0)
         finally:
