@@ -9,8 +9,8 @@ from rig.model._design import (
 )
 from rig.model._grasp import cylinder_diameter, cylinder_from_angles, grasp_time, theta1_for_theta3
 from rig.model._kinematics import (
-    POINT_NAMES, Pose, assembly_range, forward, joint_angles_from_points, palmar_normal, solve_kappa, tip_force,
-    tip_jacobian, transmission_cosines, velocity_ratios,
+    POINT_NAMES, Pose, assembly_range, forward, joint_angles_from_points, palmar_normal, solve_kappa,
+    theta3_from_theta12, tip_force, tip_jacobian, transmission_cosines, velocity_ratios,
 )
 from rig.model._optimize import COSTS, OptimizationResult, optimize_design, target_tip, transmission_angles
 
@@ -18,6 +18,6 @@ __all__ = [
     "BUILTIN_DESIGNS", "COSTS", "DEFAULT_DESIGN", "DESIGN_VARIABLES", "POINT_NAMES", "Design", "OptimizationResult",
     "Pose", "SliderCrank", "assembly_range", "cylinder_diameter", "cylinder_from_angles", "design_from_dict",
     "forward", "grasp_time", "joint_angles_from_points", "load_design", "optimize_design", "palmar_normal",
-    "save_design", "solve_kappa", "target_tip", "theta1_for_theta3", "tip_force", "tip_jacobian",
+    "save_design", "solve_kappa", "target_tip", "theta1_for_theta3", "theta3_from_theta12", "tip_force", "tip_jacobian",
     "transmission_angles", "transmission_cosines", "velocity_ratios",
 ]

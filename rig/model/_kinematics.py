@@ -14,6 +14,7 @@ past 90° (erratum 3).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -81,7 +82,7 @@ def transmission_cosines(design: Design, theta1):
 
 
 def _solve_loops(design: Design, theta1):
-    p1, p2, p3, p4 = _angles(design)
+    p1, p2 = math.radians(design.phi1), math.radians(design.phi2)
     th1 = np.asarray(theta1, dtype=float)
     j2 = design.l1 * e(th1)
     c1a = design.d1 * e(HALF_PI - p1)
@@ -90,6 +91,13 @@ def _solve_loops(design: Design, theta1):
     k1 = (design.c1**2 - nv**2 - design.d2**2) / (2 * design.d2 * nv)
     with np.errstate(invalid="ignore"):
         th2 = np.arctan2(v[..., 1], v[..., 0]) - np.arccos(k1) + p2 + HALF_PI
+    th3, k2, nw = _solve_loop2(design, th1, th2)
+    return th2, th3, k1, k2, nv, nw
+
+
+def _solve_loop2(design: Design, th1, th2):
+    p3, p4 = math.radians(design.phi3), math.radians(design.phi4)
+    j2 = design.l1 * e(th1)
     j3 = j2 + design.l2 * e(th2)
     c2a = j2 + design.d3 * e(th1 - p3 + HALF_PI)
     w = j3 - c2a
@@ -97,7 +105,13 @@ def _solve_loops(design: Design, theta1):
     k2 = (design.c2**2 - nw**2 - design.d4**2) / (2 * design.d4 * nw)
     with np.errstate(invalid="ignore"):
         th3 = np.arctan2(w[..., 1], w[..., 0]) - np.arccos(k2) + p4 + HALF_PI
-    return th2, th3, k1, k2, nv, nw
+    return th3, k2, nw
+
+
+def theta3_from_theta12(design: Design, theta1, theta2):
+    """θ3 (rad) closing loop 2 (c2) with links 1 and 2 at the given θ1, θ2 (rad), not necessarily the loop-1
+    solution (a linkage with play in joint 2, say). NaN where loop 2 cannot close."""
+    return _solve_loop2(design, np.asarray(theta1, float), np.asarray(theta2, float))[0]
 
 
 def forward(design: Design, theta1, *, check: bool = True) -> Pose:
