@@ -125,3 +125,14 @@ def test_an_actuator_stall_fails_the_run_with_the_fault_and_keeps_what_was_recor
     assert ds.status == "failed" and len(ds.frames) == result.frames > 10
     assert ds.frames["stroke_mm"].max() < 3.2                 # the rod never got past the obstacle
     assert holder["runner"].actuator.firmware.output == 0
+
+
+def test_a_move_that_does_not_settle_in_time_fails_the_run_and_stops_the_actuator(tmp_path):
+    from rig.run import config_from_dict
+    cfg = config_from_dict({"sim": {"fps": 30.0}, "actuator": {"move_timeout_s": 0.5}}, "<test>")
+    holder = {}
+    result = run_experiment(cfg, sim=True, fast=True, out_dir=tmp_path / "ds", duration_s=5.0,
+                            prepare=lambda r: holder.setdefault("runner", r))
+    assert result.status == "failed" and "did not settle within 0.5 s" in result.reason
+    assert 10 <= result.frames <= 20            # ~0.5 s of frames at 30 fps, all kept
+    assert holder["runner"].actuator.firmware.output == 0
