@@ -74,8 +74,10 @@ def _print_summary(result) -> None:
         return "n/a" if v is None else f"{v:.2f}°"
     for j in (2, 3):
         t.add_row(f"θ{j} vs model", f"max {pct(s.get(f'theta{j}_max_error_percent'))} "
-                                    f"(max |err| {deg(s.get(f'theta{j}_max_abs_error_deg'))}, "
-                                    f"rms {deg(s.get(f'theta{j}_rms_error_deg'))})")
+                                    f"(extending {pct(s.get(f'theta{j}_max_error_percent_extend'))}, "
+                                    f"retracting {pct(s.get(f'theta{j}_max_error_percent_retract'))}); "
+                                    f"max |err| {deg(s.get(f'theta{j}_max_abs_error_deg'))}, "
+                                    f"rms {deg(s.get(f'theta{j}_rms_error_deg'))}")
     worst = max((v for v in (s.get("theta2_max_error_percent"), s.get("theta3_max_error_percent")) if v is not None),
                 default=None)
     if worst is not None:
