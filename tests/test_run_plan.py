@@ -9,7 +9,8 @@ import pytest
 from rig.errors import ConfigError
 from rig.model import SliderCrank, forward, load_design
 from rig.run import Capture, Hold, Move, check_config, config_from_dict, cycles, plan_from_config, step_and_hold
-from rig.sim._linkage import LinkagePlant, PlantSpec, Play, theta3_from_loop
+from rig.model import theta3_from_theta12
+from rig.sim._linkage import LinkagePlant, PlantSpec, Play
 
 
 def test_a_cycles_profile_is_capture_home_then_extend_hold_retract_hold_per_cycle():
@@ -82,7 +83,7 @@ def test_theta3_from_the_second_loop_matches_the_forward_kinematics():
     design = load_design()
     pose = forward(design, np.radians([5.0, 20.0, 35.0]))
     for t1, t2, t3 in zip(pose.theta1, pose.theta2, pose.theta3):
-        assert theta3_from_loop(design, float(t1), float(t2)) == pytest.approx(float(t3), abs=1e-12)
+        assert float(theta3_from_theta12(design, float(t1), float(t2))) == pytest.approx(float(t3), abs=1e-12)
 
 
 def test_the_plant_applies_backlash_per_joint_and_the_as_built_design():

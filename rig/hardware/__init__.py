@@ -1,4 +1,5 @@
-"""The actuator side of the rig: serial protocol, drivers (real, simavr, in-process sim) and the shared clocks.
+"""The hardware side of the rig: serial protocol, actuator drivers (real, simavr, in-process sim), camera sources
+and the shared clocks.
 
     with open_actuator("sim://?lag_ms=30") as act:   # or serial:///dev/ttyACM0, simavr://
         act.connect()
@@ -6,6 +7,7 @@
 """
 
 from rig.hardware._actuator import Actuator, OutOfRangeError
+from rig.hardware._camera import CameraFrame, CameraSource, ImageFolderCamera, OpenCVCamera, open_camera
 from rig.hardware._clock import MonotonicClock, VirtualClock
 from rig.hardware._framing import Frame, FrameDecoder, crc16, encode_frame
 from rig.hardware._messages import DeviceEvent, DeviceInfo, Telemetry, fault_names
@@ -19,5 +21,5 @@ __all__ = [
     "Actuator", "OutOfRangeError", "MonotonicClock", "VirtualClock", "Frame", "FrameDecoder", "crc16",
     "encode_frame", "DeviceEvent", "DeviceInfo", "Telemetry", "fault_names", "list_ports", "open_actuator",
     "PROTOCOL_VERSION", "Command", "Event", "Fault", "Message", "State", "Status", "HostEvent", "SerialActuator",
-    "codes",
+    "codes", "CameraFrame", "CameraSource", "ImageFolderCamera", "OpenCVCamera", "open_camera",
 ]

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from rig.errors import ConfigError, UnreachablePoseError
-from rig.model import Design, SliderCrank, forward
+from rig.model import Design, SliderCrank, forward, theta3_from_theta12
 
 DEVIATION_KEYS = ("d1", "d2", "d3", "d4", "phi1", "phi2", "phi3", "phi4")
 GEOMETRY_KEYS = ("rb_mm", "beta_deg", "h_mm", "lc_mm", "u0_mm")
@@ -70,22 +70,6 @@ class PlantSpec:
             raise ConfigError(f"sim plant: values must be numbers ({exc})") from None
 
 
-def theta3_from_loop(design: Design, theta1: float, theta2: float) -> float:
-    """θ3 (rad) closing the second four-bar (c2) for given actual θ1, θ2 (rad): kinematics' loop 2, same branch."""
-    p3, p4 = math.radians(design.phi3), math.radians(design.phi4)
-    j2 = design.l1 * np.array([math.cos(theta1), math.sin(theta1)])
-    j3 = j2 + design.l2 * np.array([math.cos(theta2), math.sin(theta2)])
-    a = theta1 - p3 + math.pi / 2
-    c2a = j2 + design.d3 * np.array([math.cos(a), math.sin(a)])
-    w = j3 - c2a
-    nw = math.hypot(w[0], w[1])
-    k2 = (design.c2**2 - nw**2 - design.d4**2) / (2 * design.d4 * nw)
-    if abs(k2) > 1:
-        raise UnreachablePoseError(f"as-built design {design.name!r}: loop c2 cannot close at theta1 = "
-                                   f"{math.degrees(theta1):.2f} deg, theta2 = {math.degrees(theta2):.2f} deg")
-    return math.atan2(w[1], w[0]) - math.acos(k2) + p4 + math.pi / 2
-
-
 class LinkagePlant:
     """Actuator stroke (mm) → true joint angles (rad) of the as-built linkage with backlash. Stateful (the play)."""
 
@@ -104,7 +88,11 @@ class LinkagePlant:
         th1 = self._play[0](float(self.geometry.theta1_from_stroke(stroke_mm)))
         th2_kin = float(forward(self.design, th1).theta2)
         th2 = self._play[1](th2_kin)
-        th3 = self._play[2](theta3_from_loop(self.design, th1, th2))
+        th3_kin = float(theta3_from_theta12(self.design, th1, th2))
+        if not math.isfinite(th3_kin):
+            raise UnreachablePoseError(f"as-built design {self.design.name!r}: loop c2 cannot close at theta1 = "
+                                       f"{math.degrees(th1):.2f} deg, theta2 = {math.degrees(th2):.2f} deg")
+        th3 = self._play[2](th3_kin)
         return th1, th2, th3
 
     def truth(self) -> dict:
