@@ -1,6 +1,5 @@
 """Camera sources: OpenCV video files and image sequences, globs, and the simulated camera's frame pacing."""
 
-import math
 
 import cv2
 import numpy as np

@@ -3,29 +3,14 @@
 from __future__ import annotations
 
 import json
-import math
 import sys
 
-import numpy as np
-
-
-def _clean(obj):
-    if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _clean(obj.tolist())
-    if isinstance(obj, np.generic):
-        return _clean(obj.item())
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
+from rig._jsonable import jsonable
 
 
 def emit_json(obj) -> None:
     """Print one JSON object on stdout (NaN/inf become null)."""
-    sys.stdout.write(json.dumps(_clean(obj)) + "\n")
+    sys.stdout.write(json.dumps(jsonable(obj)) + "\n")
     sys.stdout.flush()
 
 

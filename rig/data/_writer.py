@@ -21,6 +21,8 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
+
+from rig._jsonable import jsonable
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -289,24 +291,8 @@ class DatasetWriter:
         (self.path / TABLES_DIR / name).rmdir()
 
     def _write_manifest(self) -> None:
-        data = (json.dumps(_jsonable(self.manifest), indent=2, allow_nan=False) + "\n").encode()
+        data = (json.dumps(jsonable(self.manifest), indent=2, allow_nan=False) + "\n").encode()
         try:
             self._write_bytes(self.path / MANIFEST, data)
         except OSError as exc:
             raise _write_failure(exc, "the manifest") from None
-
-
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, np.generic):
-        return _jsonable(obj.item())
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return None
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj

@@ -59,8 +59,7 @@ def plot_end_pose(design: Design, path: Path) -> Path:
     ax.plot([p["C2A"][0], p["J2"][0]], [p["C2A"][1], p["J2"][1]], ":", color="C1", lw=1)
     ax.plot([p["C2B"][0], p["J3"][0]], [p["C2B"][1], p["J3"][1]], ":", color="C1", lw=1)
     # Target pose (HUST lateral grasp).
-    t2, t3 = math.radians(design.target_theta2), math.radians(design.target_theta3)
-    j3t = p["J2"] + design.l2 * e(t2)
+    j3t = p["J2"] + design.l2 * e(math.radians(design.target_theta2))
     tgt = np.array([p["J2"], j3t, target_tip(design)])
     ax.plot(tgt[:, 0], tgt[:, 1], "--", color="C2", lw=1.5, label="target end pose")
     d, c = cylinder_from_angles(float(pose.theta1), float(pose.theta2), float(pose.theta3),

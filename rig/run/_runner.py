@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import bisect
 import math
-import os
 import platform
 import signal
 import subprocess

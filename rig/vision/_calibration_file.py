@@ -11,12 +11,13 @@ x along the straight finger, y towards flexion (see rig.model).
 from __future__ import annotations
 
 import json
-import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from rig._jsonable import jsonable
 
 from rig.errors import CalibrationError
 
@@ -111,23 +112,9 @@ class Calibration:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        tmp.write_text(json.dumps(_clean(self.to_dict()), indent=2) + "\n")
+        tmp.write_text(json.dumps(jsonable(self.to_dict()), indent=2) + "\n")
         os.replace(tmp, path)
         return path
-
-
-def _clean(obj):
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _clean(obj.tolist())
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 def calibration_from_dict(data: dict, source: str = "<dict>") -> Calibration:
