@@ -95,6 +95,39 @@ def test_a_full_disk_is_reported_as_a_dataset_error_and_the_dataset_says_failed(
     assert ds.read_image(5) is None and ds.read_image(1) is not None
 
 
+def test_a_failed_write_leaves_no_temp_file_behind(tmp_path):
+    from rig.data._writer import atomic_write_bytes
+    target = tmp_path / "frame.bmp"
+    with pytest.raises(TypeError):
+        atomic_write_bytes(target, 12345)   # fails inside the write, after the temp file was opened
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_after_a_full_disk_no_more_images_are_attempted_so_tables_and_manifest_still_fit(tmp_path):
+    attempts = []
+
+    def write_bytes(path, data):
+        if path.suffix == ".bmp":
+            attempts.append(path.name)
+            if len(attempts) > 2:
+                raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        with open(path, "wb") as fh:
+            fh.write(data)
+
+    w = DatasetWriter(tmp_path / "ds", {}, write_bytes=write_bytes, image_workers=1)
+    for i in range(3):
+        w.add_frame(_row(i), _image(i))
+    w.sync()
+    for i in range(3, 20):
+        w.add_frame(_row(i), _image(i))
+    w.sync()
+    assert len(attempts) == 3          # the failed third write stopped every later one
+    manifest = w.close("failed", "disk full")
+    ds = open_dataset(tmp_path / "ds")
+    assert manifest["status"] == "failed" and len(ds.frames) == 20
+    assert ds.read_image(1) is not None and ds.read_image(19) is None
+
+
 def test_a_corrupt_part_file_is_skipped_and_listed_in_problems(tmp_path):
     w = DatasetWriter(tmp_path / "ds", {}, flush_rows=3)
     for i in range(9):

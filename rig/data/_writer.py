@@ -35,9 +35,14 @@ from rig.errors import DatasetError
 def atomic_write_bytes(path: Path, data) -> None:
     """Write ``data`` to ``path`` through a temporary file and a rename (readers never see half a file)."""
     tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        # A half-written temp file on a full disk would take the space the tables and the manifest still need.
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def utc_now_iso() -> str:
@@ -132,6 +137,7 @@ class DatasetWriter:
         self._rows: dict[str, int] = {t: 0 for t in TABLES}
         self._last_flush = time.monotonic()
         self._failure: DatasetError | None = None
+        self._images_stopped = threading.Event()   # set by the first failed image write (e.g. a full disk)
         self._lock = threading.Lock()
         self._closed = False
         self.images_written = 0
@@ -150,7 +156,8 @@ class DatasetWriter:
             rel = f"{FRAMES_DIR}/{int(row['frame']):06d}{self._ext}"
             row = {**row, "image": rel}
             self._prune(block=len(self._pending) >= self._max_pending)
-            self._pending.append(self._pool.submit(self._encode_and_write, self.path / rel, image))
+            if not self._images_stopped.is_set():   # after a failed write, keep what space is left for the tables
+                self._pending.append(self._pool.submit(self._encode_and_write, self.path / rel, image))
         self._add("frames", row)
 
     def add_telemetry(self, rows: list[dict]) -> None:
@@ -246,10 +253,16 @@ class DatasetWriter:
 
     def _encode_and_write(self, path: Path, image: np.ndarray) -> None:
         import cv2
+        if self._images_stopped.is_set():
+            return
         ok, buf = cv2.imencode(self._ext, image, self._png_params)
         if not ok:
             raise DatasetError(f"cannot encode frame {path.name} (shape {image.shape})")
-        self._write_bytes(path, memoryview(buf))   # bytes-like: no 2.7 MB copy per frame
+        try:
+            self._write_bytes(path, memoryview(buf))   # bytes-like: no 2.7 MB copy per frame
+        except OSError:
+            self._images_stopped.set()
+            raise
         with self._lock:
             self.images_written += 1
             self.image_bytes += len(buf)
