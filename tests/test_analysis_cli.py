@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from rig.data import DatasetWriter
@@ -195,3 +196,25 @@ def test_the_replay_of_a_sim_run_has_the_camera_view_with_markers_and_the_reproj
         rows[chunk.entity_path] += chunk.num_rows
     assert rows["/camera/markers"] == rows["/camera/model_linkage"] == rows["/angles/theta2/measured"] > 100
     assert 0 < rows["/camera/image"] <= 300
+
+
+def test_analyze_uses_the_runs_percent_error_floor_and_agrees_with_the_run(sim_dataset, tmp_path):
+    import shutil
+
+    from rig.analysis import percent_errors
+    from rig.data import open_dataset
+    manifest = json.loads((sim_dataset / "manifest.json").read_text())
+    s = json.loads(rig("analyze", sim_dataset, "--json", "--no-fit").stdout)
+    for j in (2, 3):   # the run's live figure of merit and the offline one are the same number
+        assert s[f"theta{j}"]["max_error_percent"] == pytest.approx(manifest["summary"][f"theta{j}_max_error_percent"])
+    copy = tmp_path / "floor30"
+    shutil.copytree(sim_dataset / "tables", copy / "tables")
+    (copy / "frames").mkdir()
+    manifest["configuration"]["recording"]["percent_error_min_model_deg"] = 30.0
+    (copy / "manifest.json").write_text(json.dumps(manifest))
+    s30 = json.loads(rig("analyze", copy, "--json", "--no-fit").stdout)
+    frames = open_dataset(sim_dataset).frames
+    expected = np.nanmax(percent_errors(frames["theta3_deg"], frames["theta3_model_deg"], 30.0))
+    assert s30["theta3"]["max_error_percent"] == pytest.approx(expected)
+    assert s30["theta3"]["max_error_percent"] < s["theta3"]["max_error_percent"]
+    assert ">= 30 deg" in s30["percent_error_definition"]

@@ -160,3 +160,14 @@ def test_frames_with_missing_markers_count_as_invalid_and_the_rest_is_still_anal
     assert s["theta2"]["frames"] == len(df) and s["theta3"]["frames"] == len(df) - int(lost.sum())
     assert a.backlash["theta3"]["gap"] == pytest.approx(BACKLASH_DEG[3], rel=0.2)
     assert any("without all three measured angles" in p for p in a.problems)
+
+
+def test_play_widths_count_as_identified_only_with_both_directions(sim):
+    *_, a = sim
+    assert all(a.identification.variables[f"b{j}_deg"]["identified"] for j in (1, 2, 3))
+    df, nominal, crank, truth = synthetic_frames(seed=3)
+    extension_only = df.iloc[:150].reset_index(drop=True)   # the first hold and extension: 2.5 s, one direction
+    assert set(extension_only["phase"]) == {"hold", "extend"}
+    one_way = analyze_frames(extension_only, nominal, crank, truth=truth)
+    fitted = one_way.identification.variables
+    assert not any(fitted.get(f"b{j}_deg", {}).get("identified", False) for j in (1, 2, 3))

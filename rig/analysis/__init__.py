@@ -3,11 +3,11 @@ truth errors (sim), re-detection, batch runs, comparison of two datasets and rep
 
 from rig.analysis._analyze import Analysis, analyze_dataset, analyze_frames
 from rig.analysis._backlash import curve_gap
-from rig.analysis._compare import PERCENT_FLOOR_DEG
+from rig.analysis._compare import PERCENT_FLOOR_DEG, percent_errors
 from rig.analysis._identify import TOLERANCES, Identification, identify
 from rig.analysis._predict import theta1_from_stroke, theta2_from_theta1, theta3_from_theta12
 
 __all__ = [
-    "Analysis", "Identification", "PERCENT_FLOOR_DEG", "TOLERANCES", "analyze_dataset", "analyze_frames", "curve_gap",
+    "Analysis", "Identification", "PERCENT_FLOOR_DEG", "TOLERANCES", "percent_errors", "analyze_dataset", "analyze_frames", "curve_gap",
     "identify", "theta1_from_stroke", "theta2_from_theta1", "theta3_from_theta12",
 ]

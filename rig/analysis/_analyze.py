@@ -43,6 +43,7 @@ class Analysis:
     truth_errors: dict | None
     problems: list[str] = field(default_factory=list)
     calibration: object | None = None          # for the replay's camera overlay (rig.vision Calibration)
+    percent_floor_deg: float = PERCENT_FLOOR_DEG   # % error only where |model| >= this (the run's setting)
     dataset_path: str | None = None            # for the replay's camera images
 
     @property
@@ -77,7 +78,7 @@ class Analysis:
             "dataset": self.source,
             "theta1": joint(1),
             "percent_error_definition": f"100*|meas-model|/|model| per frame, frames with |model| >= "
-                                        f"{PERCENT_FLOOR_DEG:g} deg; model at the measured theta1 (theta1: "
+                                        f"{self.percent_floor_deg:g} deg; model at the measured theta1 (theta1: "
                                         "slider-crank from the stroke)",
             "hysteresis": {k: public(v) for k, v in self.hysteresis.items()},
             "backlash": {k: public(v) for k, v in self.backlash.items()},
@@ -144,12 +145,13 @@ class Analysis:
 
 def analyze_frames(frames: pd.DataFrame, design: Design, geometry: SliderCrank | None = None, *,
                    source: str = "<frames>", status: str = "complete", truth: dict | None = None,
-                   problems: list[str] | None = None, identify_design: bool = True) -> Analysis:
+                   problems: list[str] | None = None, identify_design: bool = True,
+                   percent_floor_deg: float = PERCENT_FLOOR_DEG) -> Analysis:
     """Analyse a DATASET.md frame table against ``design`` and the stroke → θ1 ``geometry``."""
     geometry = geometry or SliderCrank()
     df, found = prepare_frames(frames, design)
     problems = list(problems or []) + found
-    add_model_columns(df, design, geometry)
+    add_model_columns(df, design, geometry, percent_floor_deg)
     comp = comparison(df)
     hyst = hysteresis(df)
     back = backlash(df)
@@ -173,7 +175,8 @@ def analyze_frames(frames: pd.DataFrame, design: Design, geometry: SliderCrank |
             df["resid1_deg"] = df["theta1_deg"] - df["pred1_deg"]
             back["theta1"] = backlash(df, joints=(1,))["theta1"]
             df["engaged1"] = back["theta1"]["engaged"]
-    return Analysis(source, status, design, geometry, df, comp, hyst, back, ident, truth, truth_errors(df), problems)
+    return Analysis(source, status, design, geometry, df, comp, hyst, back, ident, truth, truth_errors(df), problems,
+                    percent_floor_deg=percent_floor_deg)
 
 
 def analyze_dataset(path: str | Path, *, identify_design: bool = True, frames: pd.DataFrame | None = None,
@@ -187,8 +190,10 @@ def analyze_dataset(path: str | Path, *, identify_design: bool = True, frames: p
     if not ds.actuator_geometry:
         problems.append("manifest has no actuator_geometry: default SliderCrank used for theta1 from the stroke")
     table = ds.frames if frames is None else frames
+    recording = (ds.manifest.get("configuration") or {}).get("recording") or {}
+    floor = recording.get("percent_error_min_model_deg", PERCENT_FLOOR_DEG)
     a = analyze_frames(table, ds.design, geometry, source=str(ds.path), status=ds.status, truth=ds.truth,
-                       problems=problems, identify_design=identify_design)
+                       problems=problems, identify_design=identify_design, percent_floor_deg=float(floor))
     a.calibration = calibration if calibration is not None else _calibration_or_none(ds, a.problems)
     a.dataset_path = str(ds.path)
     return a

@@ -25,7 +25,20 @@ REVERSAL_EPS_MM = 0.05
 REVERSAL_EPS_DEG = 0.3
 
 
-def add_model_columns(df: pd.DataFrame, design: Design, geometry) -> pd.DataFrame:
+def percent_errors(measured_deg, model_deg, floor_deg: float = PERCENT_FLOOR_DEG) -> np.ndarray:
+    """The paper's % error: 100·|meas − model| / |model| where |model| ≥ floor_deg and both are finite; NaN elsewhere.
+
+    The one definition, used live by `rig run` and offline by `rig analyze`."""
+    meas = np.asarray(measured_deg, float)
+    model = np.asarray(model_deg, float)
+    ok = np.isfinite(meas) & np.isfinite(model) & (np.abs(model) >= floor_deg)
+    out = np.full(meas.shape, np.nan)
+    out[ok] = 100.0 * np.abs(meas[ok] - model[ok]) / np.abs(model[ok])
+    return out
+
+
+def add_model_columns(df: pd.DataFrame, design: Design, geometry,
+                      percent_floor_deg: float = PERCENT_FLOOR_DEG) -> pd.DataFrame:
     """Model angles, per-frame errors, predictors and motion direction, added to a prepared frame table (in place)."""
     th1m = np.radians(df["theta1_deg"].to_numpy())
     th2m = np.radians(df["theta2_deg"].to_numpy())
@@ -41,8 +54,7 @@ def add_model_columns(df: pd.DataFrame, design: Design, geometry) -> pd.DataFram
     df["pred3_deg"] = np.degrees(theta3_from_theta12(design, th1m, th2m))
     for j in (1, 2, 3):
         df[f"err{j}_deg"] = df[f"theta{j}_deg"] - df[f"theta{j}_model_deg"]
-        model = df[f"theta{j}_model_deg"].abs()
-        df[f"pct{j}"] = np.where(model >= PERCENT_FLOOR_DEG, 100 * df[f"err{j}_deg"].abs() / model, np.nan)
+        df[f"pct{j}"] = percent_errors(df[f"theta{j}_deg"], df[f"theta{j}_model_deg"], percent_floor_deg)
         df[f"resid{j}_deg"] = df[f"theta{j}_deg"] - df[f"pred{j}_deg"]
     # Direction from the actuator position (clean); without telemetry, from the measured θ1.
     if np.isfinite(stroke).sum() >= 2:
@@ -86,7 +98,8 @@ def error_stats(df: pd.DataFrame, joint: int, mask=None) -> dict:
         "mean_error_deg": float(np.mean(err)),
         "max_error_percent": float(np.max(valid_pct)) if valid_pct.size else None,
         "mean_error_percent": float(np.mean(valid_pct)) if valid_pct.size else None,
-        "percent_excluded_frames": int(np.sum(np.isfinite(model) & (np.abs(model) < PERCENT_FLOOR_DEG))),
+        "percent_excluded_frames": int(np.sum(np.isfinite(model) & np.isfinite(df[f"err{joint}_deg"].to_numpy()[m])
+                                              & ~np.isfinite(pct))),
     }
 
 

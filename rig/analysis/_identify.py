@@ -51,6 +51,7 @@ TOLERANCES: dict[str, float] = {
     "d1": 0.5, "d2": 0.5, "d3": 0.5, "d4": 0.5, "phi1": 2.0, "phi2": 2.0, "phi3": 2.0, "phi4": 2.0,
     "rb_mm": 0.5, "beta_deg": 2.0, "h_mm": 0.5, "lc_mm": 0.5, "u0_mm": 0.5, "latency_s": 0.05,
 }
+BACKLASH_CI_DEG = 0.5        # a play width counts as identified when its 95 % half-width is below this
 IDENTIFIED_SHARE = 0.5
 LSQ_TOL = {"max_nfev": 4000}
 MAX_FIT_FRAMES = 20000
@@ -278,9 +279,15 @@ def identify(df: pd.DataFrame, design: Design, geometry, engaged: dict[int, np.n
                          "combination": {fit[k]: round(float(vt[i, k]), 3) for k in order}})
     values = unpack(p)
     variables = {}
+    both_directions = bool(np.any(sgn > 0) and np.any(sgn < 0))
     for i, k in enumerate(fit):
         std = float(np.sqrt(max(cov_z[i, i], 0.0)) * scale[i])
-        share = float(1.0 - cov_z[i, i]) if has_prior[i] else 1.0
+        if has_prior[i]:
+            share = float(1.0 - cov_z[i, i])
+        else:
+            # A play width has no prior: it is identified only by data from both directions, and then only
+            # when the data pin it down (95 % half-width below BACKLASH_CI_DEG).
+            share = 1.0 if both_directions and 1.96 * std < BACKLASH_CI_DEG else 0.0
         variables[k] = {"nominal": float(nominal[k]) if has_prior[i] else None, "value": float(p[i]),
                         "deviation": float(p[i] - nominal[k]) if has_prior[i] else None,
                         "std": std, "ci95": [float(p[i] - 1.96 * std), float(p[i] + 1.96 * std)],

@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from rig.analysis._compare import percent_errors
 from rig.errors import UnreachablePoseError
 from rig.model import forward
 
@@ -32,16 +33,6 @@ def model_angles_deg(design, geometry, stroke_mm: float, theta1_measured_deg: fl
         if not (math.isfinite(th2_model) and math.isfinite(th3_model)):
             flags.append("model_unassemblable")
     return th1_model, th2_model, th3_model, flags
-
-
-def percent_errors(measured_deg, model_deg, min_model_deg: float = 10.0) -> np.ndarray:
-    """100·|meas − model| / |model| where |model| ≥ min_model_deg and both are finite; NaN elsewhere."""
-    meas = np.asarray(measured_deg, float)
-    model = np.asarray(model_deg, float)
-    ok = np.isfinite(meas) & np.isfinite(model) & (np.abs(model) >= min_model_deg)
-    out = np.full(meas.shape, np.nan)
-    out[ok] = 100.0 * np.abs(meas[ok] - model[ok]) / np.abs(model[ok])
-    return out
 
 
 def max_percent_error(measured_deg, model_deg, min_model_deg: float = 10.0) -> float | None:
