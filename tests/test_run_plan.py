@@ -129,3 +129,23 @@ def test_bad_marker_settings_in_a_configuration_are_caught_by_the_checks():
     cfg = config_from_dict({"markers": {"hue_lo": 300}}, "rig.toml")
     with pytest.raises(ConfigError, match="hue_lo"):
         check_config(cfg)
+
+
+def test_telemetry_stamps_never_go_back_when_the_link_jitters():
+    """A late sample followed by a prompt one lowers the host-device offset; the stamps must stay in order
+    (the frame-to-stroke interpolation needs sorted times), except across a firmware reset."""
+    from collections import deque
+    from types import SimpleNamespace
+
+    from rig.run._runner import Runner
+    exp = SimpleNamespace(_tel=[], _offsets=deque(maxlen=100), _last_device_t=None)
+    stamps = []
+    # (device time, host receipt): the first two arrive 30 ms late, the third on time.
+    for t_dev, t_host in ((1.00, 1.040), (1.02, 1.060), (1.04, 1.045), (1.06, 1.065)):
+        tel = SimpleNamespace(t_device_s=t_dev, t_host_s=t_host)
+        stamps.append(Runner._measured_at(exp, tel))
+        exp._tel.append((stamps[-1], 0.0))
+    assert stamps == sorted(stamps)
+    assert stamps[-1] == pytest.approx(1.065)
+    reset = Runner._measured_at(exp, SimpleNamespace(t_device_s=0.0, t_host_s=1.1))
+    assert reset == pytest.approx(1.1)   # after a reset the window restarts from the new clock

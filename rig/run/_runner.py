@@ -328,11 +328,15 @@ class Runner:
         """When a telemetry sample was measured, on the rig clock: device time + the smallest recent host−device
         offset. Host receipt times carry the reader's scheduling jitter; the device clock does not, and the minimum
         over ~2 s tracks drift between the clocks. A firmware reset (device time going back) restarts the window."""
-        if self._tel and self._last_device_t is not None and tel.t_device_s < self._last_device_t:
+        reset = self._tel and self._last_device_t is not None and tel.t_device_s < self._last_device_t
+        if reset:
             self._offsets.clear()
         self._last_device_t = tel.t_device_s
         self._offsets.append(tel.t_host_s - tel.t_device_s)
-        return tel.t_device_s + min(self._offsets)
+        t = tel.t_device_s + min(self._offsets)
+        # A new, smaller offset would move this stamp before the previous one; _stroke_at interpolates over the
+        # stamps and needs them in order.
+        return t if reset or not self._tel else max(t, self._tel[-1][0])
 
     def _stroke_at(self, t: float) -> float:
         """Actuator position at time t: linear interpolation of telemetry by measurement time (≤ 50 ms
