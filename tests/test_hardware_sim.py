@@ -208,7 +208,10 @@ def test_a_silent_device_is_declared_lost_and_re_checked_when_it_speaks_again():
     kinds = [e.kind for e in events if isinstance(e, HostEvent)]
     assert kinds[:2] == ["link_lost", "link_restored"]
     handshakes = act.stats["frames_tx"]
-    assert act.status().state in (State.MOVING, State.HOLDING)   # re-checked: HELLO + STATUS went out first
+    # re-checked (HELLO + STATUS went out first); and since the host stopped feeding the watchdog while it could
+    # not see the device, the firmware has stopped the motor by itself
+    tel = act.status()
+    assert tel.state == State.FAULT and tel.faults & Fault.WATCHDOG and tel.output == 0
     assert act.stats["frames_tx"] >= handshakes + 2 and act.link_problem is None
 
 
@@ -389,7 +392,16 @@ def test_under_any_mix_of_link_faults_only_sent_telemetry_is_accepted_and_the_dr
         accepted += run_for(act, clock, 0.1)
     accepted += run_for(act, clock, 0.6)
     assert all((round(t.t_device_s * 1000), round(t.position_mm * 1000)) in sent for t in accepted)
-    tel = act.status()                       # re-checks whatever happened, then answers
+    # Re-checks whatever happened, then answers. Host frames still queued to be dropped eat one attempt's 4
+    # tries each (no heartbeats go out to absorb them while the device is unverified): a later attempt succeeds.
+    for _ in range(15):
+        try:
+            tel = act.status()
+            break
+        except DeviceTimeout:
+            continue
+    else:
+        pytest.fail("the driver did not recover")
     assert act.link_problem is None and (round(tel.t_device_s * 1000), round(tel.position_mm * 1000)) in sent
 
 
@@ -404,3 +416,38 @@ def test_stop_brakes_at_the_ramp_acceleration_and_holds():
     brake_mm = 10.0 ** 2 / (2 * fm.ACCEL_UM_S2 / 1000)      # v^2 / 2a
     assert tel.state is State.HOLDING and at_stop < tel.position_mm <= at_stop + brake_mm + 0.4
     assert abs(tel.position_mm - tel.target_mm) <= 0.1
+
+
+def test_connect_waits_out_a_silent_bootloader():
+    """An Uno resets when its port opens and says nothing for ~1-2 s: connect keeps asking until its timeout."""
+    clock = VirtualClock()
+    act = open_actuator("sim://?start_mm=5", clock=clock)
+    act.transport.silence(1.0)
+    info = act.connect(timeout_s=3.0)
+    assert info.protocol == 1 and act.link_problem is None
+
+
+def test_a_device_that_stops_talking_is_stopped_by_its_own_watchdog_and_estop_still_goes_out():
+    act, clock = connected()
+    act.start_move(40.0, 2.0)
+    run_for(act, clock, 0.3)
+    act.transport.silence(10.0)                          # the device hears us but we no longer hear it
+    with pytest.raises(DeviceUnavailable, match="link lost"):
+        act.wait_until_settled(timeout_s=5.0)
+    sent_before = act.stats["frames_tx"]
+    run_for(act, clock, 1.0)
+    assert act.stats["frames_tx"] == sent_before         # no heartbeats into a link we cannot see
+    assert act.firmware.state == State.FAULT and act.firmware.faults & Fault.WATCHDOG and act.firmware.output == 0
+    with pytest.raises(DeviceUnavailable):
+        act.estop()
+    assert act.stats["frames_tx"] == sent_before + 1     # the blind ESTOP went out anyway
+
+
+def test_limits_survive_a_firmware_reset():
+    act, clock = connected("sim://?start_mm=15")
+    act.set_limits(10.0, 30.0, 8.0)
+    act.transport.reset_firmware()
+    run_for(act, clock, 0.2)
+    act.home(timeout_s=10.0)
+    assert act.status().position_mm == pytest.approx(10.0, abs=0.1)
+    assert act.firmware.min_um == 10_000

@@ -171,3 +171,26 @@ def test_stop_mid_move_holds_close_to_where_it_was(harness):
         tel = act.status()
         assert tel.state is State.HOLDING and at_stop - 0.1 < tel.position_mm < at_stop + 1.5
         assert abs(tel.position_mm - tel.target_mm) <= 0.1
+
+
+def test_a_hung_application_stops_feeding_the_watchdog_so_the_firmware_stops_the_motor(harness):
+    """The reader thread is alive and could heartbeat forever; the driver stops once the caller falls silent."""
+    from rig.hardware._serial_actuator import APP_SILENT_S
+    _, pty = harness
+    with connected(pty) as act:
+        act.start_move(40.0, 2.0)
+        time.sleep(APP_SILENT_S + 1.0)                              # the application "hangs": no call at all
+        tel = act.status()
+        assert tel.state is State.FAULT and tel.faults & Fault.WATCHDOG and tel.output == 0
+        assert tel.position_mm < 40.0 - 30.0
+
+
+def test_limits_set_before_a_firmware_reset_are_set_again_before_anything_moves(harness):
+    proc, pty = harness
+    with connected(pty) as act:
+        act.move_to(15.0, 10.0)
+        act.set_limits(10.0, 30.0, 8.0)
+        proc.send_signal(signal.SIGUSR1)
+        time.sleep(0.5)
+        act.home(timeout_s=10.0)                                    # re-checks the device, re-sends the limits
+        assert act.status().position_mm == pytest.approx(10.0, abs=0.1)   # the soft minimum, not the boot 1 mm

@@ -233,10 +233,12 @@ static int16_t pid(rig_controller_t *c)
 }
 
 /* Pushing hard (saturated output, or a setpoint that the rod does not follow: it waits at RIG_MAX_LEAD_UM)
- * without motion for RIG_STALL_MS: a jam or an end stop. */
+ * without motion for RIG_STALL_MS: a jam or an end stop. Only a lead near the clamp counts as lagging (90 %: the
+ * pot noise moves the measured lead around the clamp): a loaded rod creeping slowly behind its ramp with a
+ * steady lag well below the clamp is moving, not stalled. */
 static uint8_t stalled(rig_controller_t *c)
 {
-    uint8_t lagging = fabsf(c->setpoint_um - (float)c->position_um) > 0.5f * RIG_MAX_LEAD_UM;
+    uint8_t lagging = fabsf(c->setpoint_um - (float)c->position_um) >= 0.9f * RIG_MAX_LEAD_UM;
     if (!lagging && c->output < RIG_STALL_OUTPUT && c->output > -RIG_STALL_OUTPUT) {
         c->stall_timing = 0;
         return 0;

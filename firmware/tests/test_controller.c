@@ -185,6 +185,20 @@ static void test_stall_is_detected_in_a_slow_move_too(void)
     CHECK(ev == RIG_EVENT_STALL && mock.output == 0, "event %d output %d", ev, mock.output);
 }
 
+static void test_a_slow_move_under_a_heavy_load_is_not_a_stall(void)
+{
+    /* A loaded rod lags its slow ramp steadily; it moves, so it must reach the target, not fault. */
+    for (double load = 0.0; load <= 0.61; load += 0.15) {
+        plant_params_t p;
+        plant_default_params(&p);
+        p.load = load;
+        setup(10.0, &p);
+        CHECK(controller_move(&ctl, 14000, 500) == RIG_STATUS_OK, "move");
+        uint8_t ev = run_until_event(15000);
+        CHECK(ev == RIG_EVENT_REACHED, "load %.2f: event %d at %ld um", load, ev, (long)ctl.position_um);
+    }
+}
+
 static void test_watchdog_stops_the_motor_when_the_host_goes_silent(void)
 {
     setup(5.0, NULL);
@@ -287,6 +301,7 @@ int main(void)
     RUN(test_setpoint_speed_never_exceeds_the_commanded_speed);
     RUN(test_stall_on_an_obstacle_turns_the_motor_off);
     RUN(test_stall_is_detected_in_a_slow_move_too);
+    RUN(test_a_slow_move_under_a_heavy_load_is_not_a_stall);
     RUN(test_watchdog_stops_the_motor_when_the_host_goes_silent);
     RUN(test_estop_cuts_the_motor_at_once_until_clear_fault);
     RUN(test_stop_decelerates_and_holds_near_the_present_position);

@@ -28,6 +28,7 @@ from rig.hardware._protocol_codes import PROTOCOL_VERSION, Command, Event, Messa
 
 HEARTBEAT_S = 0.1
 LINK_TIMEOUT_S = 0.25
+APP_SILENT_S = 2.0       # heartbeats stop when the application has not called the driver for this long
 REOPEN_EVERY_S = 0.5
 SYNC_STEP_S = 0.001      # virtual-time step while waiting without threads
 DRIVEN = (State.MOVING, State.HOLDING, State.HOMING)
@@ -55,6 +56,8 @@ class SerialActuator(Actuator):
         self._lock = threading.RLock()
         self._cond = threading.Condition(self._lock)
         self._write_lock = threading.Lock()
+        self._command_lock = threading.RLock()   # one command exchange (pending slot, ACK) at a time
+        self._settings: dict[Command, tuple] = {}  # last limits/gains/watchdog/telemetry set: re-sent after a reset
         self._decoder = FrameDecoder()
         self._tx_seq = 0
         self._rx_seq: int | None = None
@@ -69,6 +72,7 @@ class SerialActuator(Actuator):
         now = self.clock.now()
         self._last_rx_s = self._last_tx_s = now
         self._last_reopen_s = float("-inf")
+        self._app_seen_s = now                # the application's last call into the driver
         self._connected = self._closed = False
         self._link_up = self._port_ok = True
         self._needs_check = False             # link came back: re-handshake before trusting anything
@@ -132,6 +136,8 @@ class SerialActuator(Actuator):
         try:
             if self._connected and self._port_ok:
                 was_faulted = self._latest is not None and self._latest.state in (State.FAULT, State.ESTOP)
+                if not (self._link_up and not self._reset_seen):
+                    self._blind_estop()
                 self._command(Command.ESTOP)
                 if not was_faulted:
                     self._command(Command.CLEAR_FAULT)
@@ -221,9 +227,21 @@ class SerialActuator(Actuator):
         self._command(Command.STOP)
 
     def estop(self) -> None:
-        """Motor off now; latched until clear_fault()."""
+        """Motor off now; latched until clear_fault(). A first ESTOP goes out unacknowledged even when the link
+        looks dead (the device may still hear us); then the acknowledged one."""
+        self._blind_estop()
         self._ready(allow_unverified=True)
         self._command(Command.ESTOP)
+
+    def _blind_estop(self) -> None:
+        if self._connected and not self._closed and self._port_ok:
+            with self._lock:
+                seq = self._tx_seq
+                self._tx_seq = (seq + 1) & 0xFF
+            try:
+                self._write(encode_frame(Command.ESTOP, seq))
+            except DeviceUnavailable:
+                pass
 
     def clear_fault(self) -> None:
         """Clear latched faults and e-stop; the motor stays off (IDLE)."""
@@ -234,6 +252,7 @@ class SerialActuator(Actuator):
         lo, hi, vmax = self.check_limits(min_mm, max_mm, max_speed_mm_s)
         self._ready()
         self._command(Command.SET_LIMITS, round(lo * 1000), round(hi * 1000), round(vmax * 1000))
+        self._settings[Command.SET_LIMITS] = (round(lo * 1000), round(hi * 1000), round(vmax * 1000),)
         self._min_mm, self._max_mm, self._max_speed_mm_s = lo, hi, vmax
 
     def set_gains(self, kp: float, ki: float, kd: float) -> None:
@@ -241,16 +260,19 @@ class SerialActuator(Actuator):
         gains = [_number(n, v, 0.0) for n, v in (("kp", kp), ("ki", ki), ("kd", kd))]
         self._ready()
         self._command(Command.SET_GAINS, *gains)
+        self._settings[Command.SET_GAINS] = tuple(gains)
 
     def set_watchdog(self, ms: int) -> None:
         value = int(_number("watchdog ms", ms, 50, 5000))
         self._ready()
         self._command(Command.SET_WATCHDOG, value)
+        self._settings[Command.SET_WATCHDOG] = (value,)
 
     def set_telemetry(self, ms: int) -> None:
         value = int(_number("telemetry period ms", ms, 10, 1000))
         self._ready()
         self._command(Command.SET_TELEMETRY, value)
+        self._settings[Command.SET_TELEMETRY] = (value,)
 
     def ping(self) -> float:
         """One HEARTBEAT round trip (command sent to ACK handled), in seconds of the actuator's clock."""
@@ -269,7 +291,11 @@ class SerialActuator(Actuator):
         return self._latest
 
     def poll(self) -> list[Telemetry]:
-        """Accepted telemetry since the last call (and, without threads, the I/O that brings it in)."""
+        """Accepted telemetry since the last call (and, without threads, the I/O that brings it in).
+
+        Call it (or status/events) at least every APP_SILENT_S while the motor runs: the driver stops feeding the
+        firmware watchdog when the application falls silent."""
+        self._app_seen_s = self.clock.now()
         if not self._threaded and not self._closed:
             self._io()
         with self._lock:
@@ -278,6 +304,7 @@ class SerialActuator(Actuator):
 
     def events(self) -> list:
         """Device events (DeviceEvent) and link events (HostEvent) since the last call."""
+        self._app_seen_s = self.clock.now()
         if not self._threaded and not self._closed:
             self._io()
         with self._lock:
@@ -286,6 +313,7 @@ class SerialActuator(Actuator):
 
     # --- the protocol --------------------------------------------------------------------------------------
     def _ready(self, allow_unverified: bool = False) -> None:
+        self._app_seen_s = self.clock.now()
         if self._closed:
             raise DeviceUnavailable(f"actuator {self.source} is closed; open it again")
         if not self._connected:
@@ -309,20 +337,24 @@ class SerialActuator(Actuator):
         with self._lock:
             self._hello = None
             self._rx_seq = None   # the flush may have eaten frames: no gap to count
-        self._checking = True
+        self._checking = True      # an unverified device is expected until the settings are back on it
         try:
             self._command(Command.HELLO)
+            if not self._wait(lambda: self._hello is not None, self.ack_timeout_s * 2):
+                raise ProtocolError(f"device on {self.source} acknowledged HELLO but sent no HELLO reply; is it "
+                                    "running rig_actuator firmware?")
+            hello = self._hello
+            if hello.protocol != PROTOCOL_VERSION:
+                raise ProtocolError(f"device on {self.source} speaks protocol version {hello.protocol}, this host "
+                                    f"speaks {PROTOCOL_VERSION}; flash matching firmware (make -C firmware) or "
+                                    "update the rig package")
+            self.info = DeviceInfo(hello.name, hello.protocol, hello.build, self.source)
+            # A rebooted device is back at its boot limits, gains and periods: what this host set is sent again
+            # before anything can move.
+            for cmd, fields in self._settings.items():
+                self._command(cmd, *fields)
         finally:
             self._checking = False
-        if not self._wait(lambda: self._hello is not None, self.ack_timeout_s * 2):
-            raise ProtocolError(f"device on {self.source} acknowledged HELLO but sent no HELLO reply; is it "
-                                "running rig_actuator firmware?")
-        hello = self._hello
-        if hello.protocol != PROTOCOL_VERSION:
-            raise ProtocolError(f"device on {self.source} speaks protocol version {hello.protocol}, this host "
-                                f"speaks {PROTOCOL_VERSION}; flash matching firmware (make -C firmware) or "
-                                "update the rig package")
-        self.info = DeviceInfo(hello.name, hello.protocol, hello.build, self.source)
         with self._lock:
             self._reset_seen = self._needs_check = False
             self._problem = None
@@ -339,6 +371,10 @@ class SerialActuator(Actuator):
         return self._latest
 
     def _command(self, type_: Command, *fields) -> Ack:
+        with self._command_lock:
+            return self._exchange(type_, *fields)
+
+    def _exchange(self, type_: Command, *fields) -> Ack:
         payload = pack(type_, *fields)
         with self._lock:
             seq = self._tx_seq
@@ -360,7 +396,7 @@ class SerialActuator(Actuator):
         finally:
             with self._lock:
                 self._pending = None
-        ack = self._ack
+                ack = self._ack
         if ack.status != Status.OK:
             raise _status_error(type_, ack.status, fields)
         return ack
@@ -381,6 +417,7 @@ class SerialActuator(Actuator):
         if self._threaded:
             with self._cond:
                 while True:
+                    self._app_seen_s = self.clock.now()   # waiting inside the driver is the application alive
                     self._check_link()     # also here: a stuck reader must not hide a dead link
                     self._raise_if_broken(epoch)
                     if predicate():
@@ -390,6 +427,7 @@ class SerialActuator(Actuator):
                         return False
                     self._cond.wait(min(remaining, 0.02))
         while True:
+            self._app_seen_s = self.clock.now()
             self._io()
             with self._lock:
                 self._raise_if_broken(epoch)
@@ -499,8 +537,11 @@ class SerialActuator(Actuator):
     def _heartbeat(self) -> None:
         now = self.clock.now()
         with self._lock:
+            # Feed the firmware watchdog only while the device is verifiably there and the application is alive:
+            # a dead link or a hung caller must let the firmware stop the motor by itself.
             if (not self._connected or self._closed or not self._port_ok or self._pending is not None
-                    or now - self._last_tx_s < HEARTBEAT_S):
+                    or not self._link_up or self._needs_check or self._reset_seen
+                    or now - self._app_seen_s > APP_SILENT_S or now - self._last_tx_s < HEARTBEAT_S):
                 return
             seq = self._tx_seq
             self._tx_seq = (seq + 1) & 0xFF
@@ -512,7 +553,8 @@ class SerialActuator(Actuator):
     def _check_link(self) -> None:
         now = self.clock.now()
         with self._cond:
-            if self._connected and self._link_up and now - self._last_rx_s > LINK_TIMEOUT_S:
+            # Not before the first handshake: an Uno resets when its port opens and is silent in its bootloader.
+            if self._connected and self._link_up and self.info is not None and now - self._last_rx_s > LINK_TIMEOUT_S:
                 self._link_up = False
                 self._counts["link_losses"] += 1
                 self._epoch += 1

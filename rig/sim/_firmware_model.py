@@ -41,6 +41,7 @@ STALL_WINDOW_S = 0.3
 STALL_OUTPUT = 250           # |output| at or above this counts as saturated
 STALL_UM = 300               # saturated output with less motion than this over the window is a stall
 LIMIT_MARGIN_UM = 1_000      # measured position beyond a soft limit by more than this is a fault
+MAX_LEAD_UM = 500.0          # largest setpoint lead over the measured position (controller.c RIG_MAX_LEAD_UM)
 ADC_AT_0, ADC_AT_STROKE = 20, 1003   # the pot's usable span; outside 5..1018 the sensor is broken
 
 
@@ -148,7 +149,7 @@ class FirmwareModel:
     def _send_telemetry(self) -> None:
         self._send(Message.TELEMETRY, pack(
             Message.TELEMETRY, self._ms(), int(round(self.position_um)), int(round(self.target_um)),
-            self.output, self.state, int(self.faults), self.adc))
+            self.output, self.state, int(self.faults), self.adc * 16))   # 1/16 ADC counts, as the firmware
 
     def receive(self, data: bytes) -> None:
         """Bytes from the host, at the present model time."""
@@ -318,6 +319,10 @@ class FirmwareModel:
         else:
             self.setpoint_um += v * dt
         self._sp_speed_um_s = v
+        # As controller.c: never lead the rod by more than MAX_LEAD_UM (the setpoint waits for a slow rod).
+        lead = (self.setpoint_um - pos) * (1.0 if diff > 0 else -1.0)
+        if lead > MAX_LEAD_UM:
+            self.setpoint_um = pos + math.copysign(MAX_LEAD_UM, diff)
         self.setpoint_um = min(max(self.setpoint_um, self.min_um), self.max_um)
         err = self.setpoint_um - pos
         deriv = (err - self._prev_err) / dt
@@ -333,8 +338,9 @@ class FirmwareModel:
             if self._inpos_s >= REACHED_HOLD_S - 1e-9:
                 self.state = State.HOLDING
                 self._send_event(Event.REACHED)
-        # Stall: output saturated while the rod moves less than STALL_UM for STALL_WINDOW_S.
-        if abs(out) >= STALL_OUTPUT:
+        # Stall (as controller.c): pushing hard (output saturated, or the setpoint held near the clamped lead)
+        # while the rod moves less than STALL_UM for STALL_WINDOW_S.
+        if abs(out) >= STALL_OUTPUT or abs(self.setpoint_um - pos) >= 0.9 * MAX_LEAD_UM:
             if self._stall_t is None or abs(pos - self._stall_ref_um) >= STALL_UM:
                 self._stall_t, self._stall_ref_um = self.t_s, pos
             elif self.t_s - self._stall_t >= STALL_WINDOW_S:
