@@ -218,7 +218,7 @@ class SerialActuator(Actuator):
             where = f"at {last.position_mm:.3f} mm, state {last.state.name}" if last else "no telemetry"
             self._safe(self.stop)
             raise DeviceTimeout(f"move to {target:g} mm not settled within {timeout_s:g} s ({where}); "
-                                "actuator stopped; check the load or give it a longer timeout")
+                                "told to stop and hold where it is; check the load or give it a longer timeout")
         return self._latest.position_mm
 
     def stop(self) -> None:
