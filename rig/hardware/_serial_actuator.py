@@ -235,13 +235,17 @@ class SerialActuator(Actuator):
 
     def _blind_estop(self) -> None:
         if self._connected and not self._closed and self._port_ok:
-            with self._lock:
-                seq = self._tx_seq
-                self._tx_seq = (seq + 1) & 0xFF
-            try:
-                self._write(encode_frame(Command.ESTOP, seq))
-            except DeviceUnavailable:
-                pass
+            self._send_unacked(Command.ESTOP)
+
+    def _send_unacked(self, type_: Command) -> None:
+        """One frame that nobody waits for an ACK to (heartbeats, the blind e-stop); a dead port is ignored."""
+        with self._lock:
+            seq = self._tx_seq
+            self._tx_seq = (seq + 1) & 0xFF
+        try:
+            self._write(encode_frame(type_, seq))
+        except DeviceUnavailable:
+            pass
 
     def clear_fault(self) -> None:
         """Clear latched faults and e-stop; the motor stays off (IDLE)."""
@@ -543,12 +547,7 @@ class SerialActuator(Actuator):
                     or not self._link_up or self._needs_check or self._reset_seen
                     or now - self._app_seen_s > APP_SILENT_S or now - self._last_tx_s < HEARTBEAT_S):
                 return
-            seq = self._tx_seq
-            self._tx_seq = (seq + 1) & 0xFF
-        try:
-            self._write(encode_frame(Command.HEARTBEAT, seq))
-        except DeviceUnavailable:
-            pass
+        self._send_unacked(Command.HEARTBEAT)
 
     def _check_link(self) -> None:
         now = self.clock.now()
