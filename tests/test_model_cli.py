@@ -63,6 +63,15 @@ def test_bad_input_is_one_line_and_a_nonzero_exit(args, message):
     assert message in p.stderr and len(p.stderr.strip().splitlines()) == 1
 
 
+def test_an_output_path_that_is_a_file_is_one_line(tmp_path):
+    blocker = tmp_path / "out"
+    blocker.write_text("not a folder")
+    p = rig("model", "reproduce", "--out", str(blocker), check=False)
+    assert p.returncode == 2 and "Traceback" not in p.stderr and "File exists" in p.stderr
+    p = rig("run", "--sim", "--fast", "--duration", "1", "--out", str(blocker), check=False)
+    assert p.returncode == 2 and "Traceback" not in p.stderr and len(p.stderr.strip().splitlines()) == 1
+
+
 def test_design_files_round_trip_and_bad_files_are_explained(tmp_path):
     d = load_design()
     for suffix in (".toml", ".json"):

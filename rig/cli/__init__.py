@@ -47,6 +47,7 @@ def main() -> None:
     except KeyboardInterrupt:
         typer.echo("rig: interrupted", err=True)
         sys.exit(130)
-    except (FileNotFoundError, PermissionError, IsADirectoryError) as exc:
-        typer.echo(f"rig: error: {exc.filename or ''}: {exc.strerror}", err=True)
+    except OSError as exc:   # a path the user gave: missing, not a directory, no permission, disk full, ...
+        where = f"{exc.filename}: " if exc.filename else ""
+        typer.echo(f"rig: error: {where}{exc.strerror or exc}", err=True)
         sys.exit(2)
