@@ -56,6 +56,9 @@ def test_reproduce_writes_the_plots(tmp_path):
     (("model", "pose", "--theta1", "-20"), "cannot be assembled at theta1 = -20.000 deg"),
     (("model", "design", "no-such-design"), "neither a built-in"),
     (("model", "optimize", "--cost", "fast"), "--cost 'fast' is not one of"),
+    (("model", "pose", "--theta1", "nan"), "--theta1 nan is not a finite number"),
+    (("model", "force", "--theta1", "37", "--torque", "inf"), "is not a finite number"),
+    (("model", "sweep", "--from", "0", "--to", "1e9", "--step", "1e-9"), "use a larger --step"),
 ])
 def test_bad_input_is_one_line_and_a_nonzero_exit(args, message):
     p = rig(*args, check=False)

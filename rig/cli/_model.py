@@ -20,6 +20,16 @@ DesignOpt = Annotated[str, typer.Option("--design", help="built-in design name o
 JsonOpt = Annotated[bool, typer.Option("--json", help="print one JSON object on stdout")]
 
 
+MAX_SWEEP_ROWS = 1_000_000
+
+
+def _finite(option: str, *values: float) -> None:
+    from rig.errors import RigError
+    for v in values:
+        if not math.isfinite(v):
+            raise RigError(f"{option} {v!r} is not a finite number")
+
+
 def _design(name: str):
     from rig.model import load_design
     return load_design(name)
@@ -59,6 +69,7 @@ def design_cmd(name: Annotated[str, typer.Argument(help="built-in name or design
 def pose_cmd(theta1: Annotated[float, typer.Option("--theta1", help="joint-1 angle, deg")],
              design: DesignOpt = "paper-optimized", json_out: JsonOpt = False):
     """Joint angles and every joint and pivot point at one θ1."""
+    _finite("--theta1", theta1)
     out = _pose_json(_design(design), theta1)
     if json_out:
         emit_json(out)
@@ -79,8 +90,12 @@ def sweep_cmd(start: Annotated[float, typer.Option("--from", help="first θ1, de
     import pandas as pd
     from rig.errors import RigError
     from rig.model import forward, velocity_ratios
+    _finite("--from/--to/--step", start, stop, step)
     if not step > 0:
         raise RigError(f"--step {step!r} must be positive")
+    if (stop - start) / step + 1 > MAX_SWEEP_ROWS:
+        raise RigError(f"--from {start:g} --to {stop:g} --step {step:g} makes more than {MAX_SWEEP_ROWS:,} rows; "
+                       "use a larger --step")
     d = _design(design)
     th = np.radians(np.arange(start, stop + step / 2, step))
     pose = forward(d, th)
@@ -101,6 +116,7 @@ def sweep_cmd(start: Annotated[float, typer.Option("--from", help="first θ1, de
 def grasp_cmd(theta1: Annotated[float, typer.Option("--theta1", help="joint-1 angle, deg")],
               design: DesignOpt = "paper-optimized", json_out: JsonOpt = False):
     """Diameter of the smallest cylinder the finger wraps at θ1 (the paper's Table 2)."""
+    _finite("--theta1", theta1)
     from rig.errors import UnreachablePoseError
     from rig.model import cylinder_diameter
     d = cylinder_diameter(_design(design), math.radians(theta1))
@@ -117,6 +133,7 @@ def force_cmd(theta1: Annotated[float, typer.Option("--theta1", help="joint-1 an
               torque: Annotated[float, typer.Option("--torque", help="joint-1 torque, N·m")],
               design: DesignOpt = "paper-optimized", json_out: JsonOpt = False):
     """Tip force normal to link 3 from a joint-1 torque (virtual work)."""
+    _finite("--theta1/--torque", theta1, torque)
     from rig.model import tip_force
     f = float(tip_force(_design(design), math.radians(theta1), torque))
     if json_out:
