@@ -207,6 +207,7 @@ def test_a_silent_device_is_declared_lost_and_re_checked_when_it_speaks_again():
     events = act.events()
     kinds = [e.kind for e in events if isinstance(e, HostEvent)]
     assert kinds[:2] == ["link_lost", "link_restored"]
+    assert act.poll() == [] and act.stats["telemetry_unverified"] > 0   # nothing accepted before the re-check
     handshakes = act.stats["frames_tx"]
     # re-checked (HELLO + STATUS went out first); and since the host stopped feeding the watchdog while it could
     # not see the device, the firmware has stopped the motor by itself

@@ -509,7 +509,8 @@ class SerialActuator(Actuator):
                 if self._latest is not None and tel.t_device_s + 0.001 < self._latest.t_device_s:
                     self._on_reset(f"firmware reset (device clock went back from {self._latest.t_device_s:.3f} s "
                                    f"to {tel.t_device_s:.3f} s)", t)
-                if self._reset_seen:
+                if self._reset_seen or (self._needs_check and not self._checking):
+                    # after a reset or a link restore, nothing is accepted until the re-handshake (docs/protocol.md)
                     self._counts["telemetry_unverified"] += 1
                     return
                 self._latest = tel
