@@ -169,21 +169,44 @@ def test_open_actuator_simavr_url_starts_and_stops_its_own_harness(built):
     assert act.process.poll() is not None
 
 
-def test_rig_firmware_sim_prints_the_pty_first_and_stops_the_harness_on_ctrl_c(built):
-    proc = subprocess.Popen([sys.executable, "-m", "rig", "firmware", "sim", "--start-mm", "7",
-                             "--pot-nonlin-pct", "0"],
+def _firmware_sim(*args):
+    return subprocess.Popen([sys.executable, "-m", "rig", "firmware", "sim", *args],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def test_rig_firmware_sim_from_the_end_stop_moves_the_rod_to_8_mm_and_stops_on_ctrl_c(built, tmp_path):
+    """Issue 11's check as a user types it: `rig firmware sim --start-mm 0`, then `rig actuator move --to 8`. The
+    simulated rig has been brought up (its EEPROM holds a calibration), so the rod, not only the reading, is at 8."""
+    truth = tmp_path / "truth"
+    proc = _firmware_sim("--start-mm", "0", "--truth", str(truth))
     try:
-        first = LineReader(proc.stdout).wait_for("PTY /dev/", timeout_s=60).strip()
-        pty = first.split(None, 1)[1]
+        pty = LineReader(proc.stdout).wait_for("PTY /dev/", timeout_s=60).strip().split(None, 1)[1]
+        moved = subprocess.run([sys.executable, "-m", "rig", "actuator", "move", "--port", pty, "--to", "8",
+                                "--json"], capture_output=True, text=True, timeout=120)
+        assert moved.returncode == 0, moved.stderr
+        assert abs(json.loads(moved.stdout)["position_mm"] - 8.0) <= 0.1
         with connected(pty) as act:
-            assert abs(act.status().position_mm - 7.0) < 0.2
+            assert act.info.calibrated
+            act.status()                      # the truth file is rewritten every 10 ms of simulated time
+            rod_mm = float(truth.read_text().split()[1])
+        assert abs(rod_mm - 8.0) <= 0.1
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=30)
         err = proc.stderr.read()
     finally:
         proc.kill()                        # the harness goes with it (it watches its parent)
     assert proc.returncode == 0 and "stopping the simavr harness" in err and "Traceback" not in err
+
+
+def test_rig_firmware_sim_uncalibrated_boots_a_blank_eeprom(built):
+    proc = _firmware_sim("--uncalibrated", "--start-mm", "7", "--pot-nonlin-pct", "0")
+    try:
+        pty = LineReader(proc.stdout).wait_for("PTY /dev/", timeout_s=60).strip().split(None, 1)[1]
+        with connected(pty) as act:
+            assert not act.info.calibrated
+            assert abs(act.status().position_mm - 7.0) < 0.2    # a linear pot: the nominal two points hold
+    finally:
+        proc.kill()
 
 
 def test_stop_mid_move_holds_close_to_where_it_was(harness):

@@ -6,7 +6,7 @@
  *   rig_simavr firmware/build/rig_actuator.elf [--lag-ms 30] [--max-speed 20] [--backlash 0.25] [--load 0.1]
  *              [--breakaway 0.16] [--sag 0.08] [--start-mm 5] [--stall-at MM] [--noise-mv 3] [--pwm-noise-mv 5]
  *              [--pot-nonlin-pct 2] [--pot-shape bow|s|wave] [--open-drift-mv-s 50] [--seed N] [--log FILE]
- *              [--swap-motor [1]] [--pot-bow-pct P] [--led-log FILE] [--truth FILE]
+ *              [--swap-motor [1]] [--pot-bow-pct P] [--led-log FILE] [--truth FILE] [--calibrated]
  * (defaults: plant.c plant_default_params, the Actuonix L16 data sheet; docs/firmware.md)
  *
  * The TB6612's STBY (D7) gates the drive: low (or D7 an input: the board's pull-down), the outputs are off.
@@ -16,6 +16,11 @@
  * (D8) edge, "t_ms level", t_ms the simulated time since the last AVR reset (what millis() counts). --truth
  * FILE: the plant's true state, rewritten in place every 10 ms of simulated time:
  * "t_s rod_mm motor_mm led\n" (a measuring reference for `rig actuator bringup --reference sim`).
+ *
+ * --calibrated: the EEPROM holds what `rig actuator bringup` leaves with a perfect reference (12 points over the
+ * stroke, 0.5..49.5 mm, from the plant's noise-free pot), written by the firmware's own calibration_store: a rig
+ * after bring-up. Without it the EEPROM is blank (erased, 0xFF), as a new Uno's, and the firmware runs on the
+ * rig_config.h two-point nominal (uncalibrated: up to ~1 mm off with the default 2 % pot bow).
  *
  * stdout carries exactly one line, "PTY /dev/pts/N" (flushed); everything else goes to stderr.
  * SIGUSR1 resets the AVR (the plant keeps its state); SIGINT/SIGTERM end the run, and so does the death of
@@ -43,7 +48,9 @@
 #include <avr_uart.h>
 #include <avr_adc.h>
 #include <avr_ioport.h>
+#include <avr_eeprom.h>
 
+#include "calibration.h"
 #include "plant.h"
 
 #define PLANT_PERIOD_US 100u
@@ -88,6 +95,31 @@ static void on_signal(int sig)
         reset_requested = 1;
     else
         stop_requested = 1;
+}
+
+/* --calibrated: the record the firmware's calibration_store writes, built in this image and then copied into
+ * simavr's EEPROM (the firmware reads it at boot like a real one). */
+static uint8_t ee_image[RIG_CAL_EEPROM_ADDR + RIG_CAL_EEPROM_BYTES];
+static uint8_t ee_read(uint16_t addr) { return addr < sizeof ee_image ? ee_image[addr] : 0xFF; }
+static void ee_write(uint16_t addr, uint8_t value)
+{
+    if (addr < sizeof ee_image)
+        ee_image[addr] = value;
+}
+
+static void install_calibration(void)
+{
+    rig_calibration_t cal = {.count = RIG_CAL_MAX_POINTS};
+    for (int i = 0; i < RIG_CAL_MAX_POINTS; i++) {
+        double mm = 0.5 + 49.0 * i / (RIG_CAL_MAX_POINTS - 1);
+        cal.x16[i] = (uint16_t)lround(plant_pot_clean_mv(&plant, mm) * 1024.0 * 16.0 / ADC_VREF_MV);
+        cal.um[i] = (uint16_t)lround(mm * 1000.0);
+    }
+    rig_hal_t hal = {.eeprom_read = ee_read, .eeprom_write = ee_write};
+    calibration_store(&cal, &hal);
+    avr_eeprom_desc_t desc = {.ee = ee_image + RIG_CAL_EEPROM_ADDR, .offset = RIG_CAL_EEPROM_ADDR,
+                              .size = RIG_CAL_EEPROM_BYTES};
+    avr_ioctl(avr, AVR_IOCTL_EEPROM_SET, &desc);
 }
 
 static void quiet_logger(avr_t *a, const int level, const char *fmt, va_list ap)
@@ -223,7 +255,7 @@ static void usage(void)
             "                  [--breakaway FRACTION] [--sag FRACTION] [--start-mm MM] [--stall-at MM]\n"
             "                  [--noise-mv MV] [--pwm-noise-mv MV] [--pot-nonlin-pct P] [--pot-shape bow|s|wave]\n"
             "                  [--open-drift-mv-s MV_S] [--seed N] [--log FILE]\n"
-            "                  [--swap-motor [1]] [--pot-bow-pct P] [--led-log FILE] [--truth FILE]\n");
+            "                  [--swap-motor [1]] [--pot-bow-pct P] [--led-log FILE] [--truth FILE] [--calibrated]\n");
 }
 
 static int parse_double(const char *opt, const char *s, double lo, double hi, double *out)
@@ -245,6 +277,7 @@ int main(int argc, char **argv)
     plant_default_params(&params);
     double start_mm = 5.0, seed = params.seed;
     const char *elf = NULL, *log_path = NULL, *led_path = NULL, *truth_path = NULL;
+    int calibrated = 0;
 
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i];
@@ -255,6 +288,12 @@ int main(int argc, char **argv)
         if (!strcmp(a, "-h") || !strcmp(a, "--help")) {
             usage();
             return 0;
+        }
+        if (!strcmp(a, "--calibrated")) {   /* a flag, or --calibrated 0|1 (simavr://?calibrated=1) */
+            calibrated = 1;
+            if (i + 1 < argc && (!strcmp(argv[i + 1], "0") || !strcmp(argv[i + 1], "1")))
+                calibrated = atoi(argv[++i]);
+            continue;
         }
         if (!strcmp(a, "--swap-motor")) {   /* a flag, or --swap-motor 0|1 (simavr://?swap_motor=1) */
             params.swap_motor = 1;
@@ -349,6 +388,8 @@ int main(int argc, char **argv)
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XOFF), on_uart_xoff, NULL);
 
     plant_init(&plant, &params, start_mm);
+    if (calibrated)
+        install_calibration();
     adc0_irq = avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC0);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_OUT_TRIGGER), on_adc_trigger, NULL);
     write_adc();

@@ -307,14 +307,18 @@ def ensure_firmware_built() -> None:
 
 
 @firmware_app.command("sim", context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
-def firmware_sim_cmd(ctx: typer.Context):
+def firmware_sim_cmd(ctx: typer.Context,
+                     uncalibrated: Annotated[bool, typer.Option(
+                         "--uncalibrated", help="a blank EEPROM, as a new board's (for practising `rig actuator "
+                                                "bringup`); default: the feedback calibration bring-up leaves")] = False):
     """Run the real firmware in simavr; prints `PTY <path>` first, runs until Ctrl-C/SIGTERM.
 
-    Extra options go to the harness (e.g. --lag-ms 30 --backlash 0.05 --start-mm 5 --stall-at 40).
+    By default the simulated rig has been brought up: its EEPROM holds a feedback calibration (as `rig run --sim`'s
+    twin). Extra options go to the harness (e.g. --lag-ms 30 --backlash 0.05 --start-mm 5 --stall-at 40).
     """
     from rig.hardware._open import start_harness, stop_process
     ensure_firmware_built()
-    proc, pty = start_harness(list(ctx.args))
+    proc, pty = start_harness(list(ctx.args) + ([] if uncalibrated else ["--calibrated"]))
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
         sys.stdout.write(f"PTY {pty}\n")
