@@ -89,6 +89,7 @@ def start_harness(*options: str, timeout_s: float = 10.0) -> tuple[subprocess.Po
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        start_new_session=True,   # a session (and scheduler autogroup) of its own, as rig starts it
     )
     from rig.hardware._open import harness_priority
     harness_priority(proc.pid)   # the simulated Uno ahead of the tests' load, as a real one has its own CPU

@@ -214,12 +214,20 @@ def test_stop_mid_move_holds_close_to_where_it_was(harness):
     with connected(pty) as act:
         act.start_move(30.0, 10.0)
         time.sleep(0.8)
-        at_stop = act.status().position_mm
         act.stop()
-        time.sleep(0.8)
-        tel = act.status()
-        assert tel.state is State.HOLDING and at_stop - 0.1 < tel.position_mm < at_stop + 1.5
-        assert abs(tel.position_mm - tel.target_mm) <= 0.1
+        # the device handled STOP before this STATUS (one command at a time, in order): where the rod was then
+        at_stop = act.status(fresh=True)
+        assert at_stop.position_mm > 2.0                        # it was moving (10 mm/s from ~5 mm)
+        tel = at_stop
+        deadline = time.monotonic() + 30.0                     # device time, below, decides; this only bounds a hang
+        while tel.t_device_s < at_stop.t_device_s + 0.8 and time.monotonic() < deadline:
+            time.sleep(0.05)
+            tel = act.status()
+        # stopped from 10 mm/s: it brakes to a target within the braking distance past the stop (~1 mm at the
+        # firmware's deceleration), never back beyond the noise, and holds there
+        assert at_stop.position_mm <= at_stop.target_mm < at_stop.position_mm + 1.5
+        assert tel.state is State.HOLDING and at_stop.position_mm - 0.1 < tel.position_mm < at_stop.position_mm + 1.5
+        assert abs(tel.position_mm - at_stop.target_mm) <= 0.1 and abs(tel.position_mm - tel.target_mm) <= 0.1
 
 
 def test_a_hung_application_stops_feeding_the_watchdog_so_the_firmware_stops_the_motor(harness):

@@ -33,7 +33,10 @@ def test_a_real_time_run_drives_the_real_firmware_in_simavr_and_records_a_comple
     assert len(f) == result.frames
     exposures = int(f["sequence"].max() - f["sequence"].min()) + 1
     assert result.frames + int(f["dropped"].iloc[1:].sum()) == exposures, (result.frames, result.dropped_frames)
-    assert exposures <= 3.0 * 20.0 + 1
+    # and the sequence numbers agree with the frames' own time stamps (one exposure every 50 ms from the first
+    # recorded to the last): a jump in the count, or a double count, would break this; a late run end would not
+    span_s = float(f["t_s"].max() - f["t_s"].min())
+    assert abs(exposures - (span_s * 20.0 + 1)) <= 1.5, (exposures, span_s)
     assert result.frames >= 2 * result.dropped_frames and result.frames >= 20
     assert f["theta1_deg"].max() > 15.0                 # the linkage really moved (4 mm of stroke ≈ 19°)
     assert set(ds.telemetry["state"]) >= {"MOVING"}

@@ -216,10 +216,22 @@ class _SimavrActuator(SerialActuator):
 
 def harness_priority(pid: int) -> None:
     """A real Uno has a CPU of its own; the harness emulating it in real time gets ahead of the host's work
-    (nice -10) so a loaded machine does not stall the simulated device. Needs root (or CAP_SYS_NICE); else as is."""
+    (nice -10) so a loaded machine does not stall the simulated device. Needs root (or CAP_SYS_NICE); else as is.
+
+    The harness runs in a session of its own, and with the kernel's autogroup scheduling (Debian's default) a
+    process's nice only ranks it inside its session's group: across sessions the CPU is shared by group, so a
+    CPU-bound process in another terminal halves the harness whatever its nice. The group's own nice
+    (/proc/PID/autogroup) is what ranks it against the others."""
     try:
         os.setpriority(os.PRIO_PROCESS, pid, -10)
     except (PermissionError, OSError, AttributeError):
+        return
+    try:
+        if os.getsid(pid) != pid:
+            return    # not a session leader: its group is the caller's, which must not be raised with it
+        with open(f"/proc/{pid}/autogroup", "w") as fh:
+            fh.write("-10")
+    except OSError:   # no autogroup support (or not allowed): the process nice is all there is
         pass
 
 
