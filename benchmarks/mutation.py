@@ -148,17 +148,20 @@ def copy_tree(dest: Path, rev: str | None = None) -> Path:
     return dest
 
 
-def _nice() -> list[str]:
-    return ["nice", "-n", "19"] if shutil.which("nice") else []
+def _nice(nice: bool = True) -> list[str]:
+    """The benchmark yields to the machine's other work. Inside a test run (nice=False) it does not: there a nice
+    would only rank the mutant below the suite's own other tests, in the same scheduler group, and make it the
+    suite's slowest path."""
+    return ["nice", "-n", "19"] if nice and shutil.which("nice") else []
 
 
-def run_hand(mutant: Mutant, timeout_s: float = 600.0, extra_pytest: tuple[str, ...] = ()) -> dict:
+def run_hand(mutant: Mutant, timeout_s: float = 600.0, extra_pytest: tuple[str, ...] = (), nice: bool = True) -> dict:
     """Apply one Python mutant to a copy and run its tests there: killed when they fail (pytest exit 1)."""
     with tempfile.TemporaryDirectory(prefix="rig-mutant-") as tmp:
         root = copy_tree(Path(tmp) / "rig")
         mutant.apply(root)
         env = {**os.environ, "PYTHONPATH": str(root), "PYTHONDONTWRITEBYTECODE": "1"}
-        cmd = [*_nice(), sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", "-p", "no:randomly",
+        cmd = [*_nice(nice), sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", "-p", "no:randomly",
                *extra_pytest, *mutant.tests]
         t0 = time.monotonic()
         try:
@@ -180,7 +183,7 @@ FAST_CFLAGS = "CFLAGS=-std=gnu11 -O1 -g -Wall -Wextra -I../rig_actuator -I../sim
 
 
 def run_c(mutant: Mutant | None, timeout_s: float = 600.0, fuzz_iterations: int = 2000,
-          make_args: tuple[str, ...] = (), programs: tuple[str, ...] | None = None) -> dict:
+          make_args: tuple[str, ...] = (), programs: tuple[str, ...] | None = None, nice: bool = True) -> dict:
     """Apply one C mutant to a copy of firmware/, build its host test programs (ASan + UBSan) and run them there
     (None: the unmutated baseline, every program). Killed when a program fails; a build failure is an error."""
     with tempfile.TemporaryDirectory(prefix="rig-c-mutant-") as tmp:
@@ -193,13 +196,13 @@ def run_c(mutant: Mutant | None, timeout_s: float = 600.0, fuzz_iterations: int 
         t0 = time.monotonic()
         rc, out, compiled = 0, "", True
         try:
-            build = subprocess.run([*_nice(), "make", "-s", "-C", str(tests_dir), *make_args,
+            build = subprocess.run([*_nice(nice), "make", "-s", "-C", str(tests_dir), *make_args,
                                     *(f"build/{p}" for p in programs)],
                                    capture_output=True, text=True, timeout=timeout_s)
             out, compiled = build.stdout + build.stderr, build.returncode == 0
             for prog in programs if compiled else ():
                 args = [str(fuzz_iterations)] if prog == "fuzz_protocol" else []
-                run = subprocess.run([*_nice(), str(tests_dir / "build" / prog), *args], cwd=tests_dir,
+                run = subprocess.run([*_nice(nice), str(tests_dir / "build" / prog), *args], cwd=tests_dir,
                                      capture_output=True, text=True, timeout=timeout_s)
                 out += run.stdout + run.stderr
                 if run.returncode != 0:

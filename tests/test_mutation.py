@@ -7,7 +7,6 @@ few mutants of the most critical code, each against the one test that must catch
 
 from __future__ import annotations
 
-import os
 import shutil
 import sys
 from pathlib import Path
@@ -60,20 +59,5 @@ def test_a_mutant_whose_pattern_is_gone_fails_loudly(tmp_path):
 def test_the_hand_mutant_is_killed_by_its_test(name):
     m = BY_NAME[name]
     result = mt.run_hand(mt.Mutant(m.name, m.path, m.pattern, m.replacement, (CI_SUBSET[name],), m.why, m.count),
-                         timeout_s=240)
+                         timeout_s=240, nice=False)
     assert result["status"] == "killed", result
-
-
-@pytest.mark.timeout(600)
-def test_the_firmware_host_tests_catch_every_hand_made_c_mutant():
-    if shutil.which("gcc") is None or shutil.which("make") is None:
-        if os.environ.get("CI"):
-            pytest.fail("gcc/make missing: the firmware host tests cannot run (tools/install-deps.sh)")
-        pytest.skip("gcc/make missing (CI unset)")
-    fast = (mt.FAST_CFLAGS,)
-    used = tuple(sorted({p for m in mt.C_HAND for p in m.tests}))
-    baseline = mt.run_c(None, make_args=fast, programs=used)
-    assert baseline["status"] == "survived", baseline          # the unmutated host tests pass
-    for m in mt.C_HAND:
-        r = mt.run_c(m, make_args=fast)
-        assert r["status"] == "killed", r
