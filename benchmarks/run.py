@@ -11,7 +11,9 @@
    one extra CPU-bound process (``python -c 'while 1: pass'``): rig's own CPU a frame (``thread_time`` of the
    loop thread — JPEG decode, align, detect, compare, record, log; the twin's rendering and JPEG encoding run in
    its own threads and are excluded), median and p95 against the 4 ms target, drops (the twin's simulated USB
-   losses off, so every drop counted is one rig missed), and the on-disk size of a 720p frame against 0.35 MB.
+   losses off), split by whose they were: rig's loop leaving no free buffer (``dropped_by_rig``) or the twin's own
+   capture thread and renderers falling behind (``dropped_by_the_twin``: the simulator starved, which a real
+   camera's exposures do not), and the on-disk size of a 720p frame against 0.35 MB.
 """
 
 from __future__ import annotations
@@ -85,7 +87,12 @@ def _mjpg_run(cfg, out: Path, seconds: float, quality: int, busy: bool) -> dict:
             hog.wait()
     images = [p for p in (out / "frames").glob("*") if p.is_file()]
     s = r.summary
+    causes = s.get("camera_drop_causes") or {}
     res = {"frames": r.frames, "dropped_frames": r.dropped_frames, "status": r.status,
+           # whose the drops were: rig's loop left no free buffer ("reader"), or the twin's own capture thread and
+           # renderers fell behind (the simulator starved; a real camera's exposures do not wait for the host)
+           "dropped_by_rig": causes.get("reader"), "dropped_by_the_twin": causes.get("capture", 0) + causes.get("render", 0)
+           if causes else None,
            "cpu_ms_median": s.get("cpu_ms_median"), "cpu_ms_p95": s.get("cpu_ms_p95"), "cpu_target_ms": 4.0,
            "process_cpu_ms_per_frame": s.get("process_cpu_ms_per_frame"),
            "wall_ms_p95": s.get("processing_ms_p95"),

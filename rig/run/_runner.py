@@ -778,6 +778,9 @@ class Runner:
                 # everything the process spent (Rerun's encoder and its own threads, table writes, ...) but the
                 # simulated camera's threads, a frame on average
                 summary["process_cpu_ms_per_frame"] = 1000 * self._process_cpu_s / self.frames
+        causes = getattr(self.camera, "drop_causes", None)
+        if causes:   # the simulated camera says whose the lost exposures were (rig's reader, or the twin itself)
+            summary["camera_drop_causes"] = dict(causes)
         manifest = self.writer.close(status, reason, summary=summary, camera=self._camera_manifest(),
                                      counts={"frames": self.frames, "dropped_frames": self.dropped,
                                              "rerun_images": self.log.images_logged,

@@ -49,6 +49,10 @@ class SimCamera(CameraSource):
         self._next = 0           # index of the next frame to expose (the driver's sequence number)
         self._dropped_pending = 0
         self.dropped_total = 0
+        # why exposures were lost (threaded): the twin's own capture thread or renderers fell behind (the simulator
+        # starved: a real camera has its own hardware), the reader left no free buffer (rig's loop behind), or the
+        # simulated bus lost it (drop_rate). The benchmark counts only "reader" against rig.
+        self.drop_causes = {"capture": 0, "render": 0, "reader": 0, "bus": 0}
         self.lost = False        # fault injection: the camera goes away
         self.idle = None         # virtual clock: called between short sleeps while waiting for a frame
         self.max_sleep_s = 0.02  # ... so the host keeps talking to the actuator (its watchdog is 0.5 s)
@@ -154,14 +158,19 @@ class SimCamera(CameraSource):
                 if now >= t_due + self.period_s:       # the capture thread itself fell behind: exposures lost
                     k = int(math.floor((now - self._t0) / self.period_s + 1e-9))
                     self._dropped_pending += k - self._next
+                    self.drop_causes["capture"] += k - self._next
                     self._next = k
                     t_due = self._t0 + k * self.period_s
                 index, truth, th, shot = self._step(t_due)
                 if truth is None:
                     self._dropped_pending += 1
+                    self.drop_causes["bus"] += 1
                     continue
-                if self._queue.full():                 # the reader is too slow: no free buffer, the frame is lost
+                if self._queue.full():                 # no free buffer, the frame is lost
                     self._dropped_pending += 1
+                    # whose fault: a buffer still waiting for its picture is the simulator's, else the reader's
+                    rendering = any(not item[3].done() for item in list(self._queue.queue))
+                    self.drop_causes["render" if rendering else "reader"] += 1
                     continue
                 item = (index, t_due, truth, self._render_pool.submit(self._render, th, shot), shot,
                         self._dropped_pending)
