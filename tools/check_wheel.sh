@@ -21,5 +21,9 @@ rig="$work/venv/bin/rig"
 "$rig" --version
 "$rig" run --sim --fast --duration 1 --out "$work/ds" --no-progress
 "$rig" firmware sim --help >/dev/null && echo "rig firmware sim --help: ok"
+# the harness and the firmware build from the wheel's sources (the harness links the firmware's own calibration code)
+first="$(timeout 120 "$rig" firmware sim --start-mm 0 2>/dev/null | head -1 || true)"
+[[ "$first" == PTY\ /dev/* ]] || { echo "rig firmware sim from the wheel printed no PTY line (got: $first)"; exit 1; }
+echo "rig firmware sim from the wheel: $first"
 "$work/venv/bin/python" -c "from rig.hardware._open import firmware_dir; print('firmware sources:', firmware_dir())"
 echo "wheel check passed"
