@@ -84,11 +84,15 @@ def test_an_installed_rig_builds_the_firmware_from_the_sources_shipped_in_the_pa
     monkeypatch.setattr(_open.resources, "files", lambda name: package)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     root = _open.firmware_dir()
-    assert root == tmp_path / "cache" / "rig" / f"firmware-{rig.version()}"
+    assert root.parent == tmp_path / "cache" / "rig" and root.name.startswith(f"firmware-{rig.version()}-")
     assert (root / "Makefile").read_text() == "all:\n" and (root / "sim" / "rig_simavr.c").exists()
     elf, harness = _open.firmware_paths()
     assert elf == root / "build" / "rig_actuator.elf" and harness == root / "sim" / "build" / "rig_simavr"
     assert _open.firmware_dir() == root   # the copy is made once
+    # a reinstall of the same version with other sources gets a fresh copy, not the stale one
+    (package / "_firmware" / "sim" / "rig_simavr.c").write_text("/* harness, changed */\n")
+    fresh = _open.firmware_dir()
+    assert fresh != root and (fresh / "sim" / "rig_simavr.c").read_text() == "/* harness, changed */\n"
 
 
 def test_without_shipped_sources_the_error_says_what_to_install(tmp_path, monkeypatch):

@@ -93,7 +93,10 @@ def firmware_dir() -> Path:
         raise DeviceUnavailable("the firmware sources are not installed with this rig; reinstall it "
                                 "(pip install rml-glove-rig) or work from a source checkout")
     from rig import version
-    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "rig" / f"firmware-{version()}"
+    # keyed by the sources' content too: a reinstalled wheel of the same version with other sources must not
+    # build from a stale copy
+    cache = (Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "rig"
+             / f"firmware-{version()}-{_sources_digest(shipped)}")
     if not (cache / "Makefile").is_file():
         cache.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=".firmware-", dir=cache.parent))
@@ -104,6 +107,22 @@ def firmware_dir() -> Path:
         except OSError:   # another process got there first
             shutil.rmtree(tmp, ignore_errors=True)
     return cache
+
+
+def _sources_digest(root) -> str:
+    """A short hash of every shipped firmware file's path and bytes (build outputs are not shipped)."""
+    import hashlib
+    h = hashlib.sha256()
+    stack = [(root, "")]
+    while stack:
+        node, rel = stack.pop()
+        for child in sorted(node.iterdir(), key=lambda c: c.name):
+            name = f"{rel}/{child.name}"
+            if child.is_dir():
+                stack.append((child, name))
+            elif child.is_file():
+                h.update(name.encode() + b"\0" + child.read_bytes() + b"\0")
+    return h.hexdigest()[:12]
 
 
 def firmware_paths() -> tuple[Path, Path]:
