@@ -301,7 +301,12 @@ def _open_simavr(url: str, clock, **kw) -> SerialActuator:
             raise DeviceUnavailable(f"simavr:// log={value!r} exists; the plant log is only written to a new file "
                                     "(name one that does not exist)")
         options += [f"--{key.replace('_', '-')}"] + ([value] if value else [])
-    truth_dir = Path(tempfile.mkdtemp(prefix="rig-simavr-"))
+    # The harness rewrites its truth file every 10 ms of simulated time from its main loop: on a disk, a busy
+    # machine's writeback throttling can hold such a write for a fraction of a second, and the simulated Uno
+    # falls silent (a "lost link"). In memory (tmpfs) where there is one.
+    shm = Path("/dev/shm")
+    truth_dir = Path(tempfile.mkdtemp(prefix="rig-simavr-", dir=shm if shm.is_dir() and os.access(shm, os.W_OK)
+                                      else None))
     options += ["--truth", str(truth_dir / "truth"), "--led-log", str(truth_dir / "led")]
     try:
         proc, pty = start_harness(options)
