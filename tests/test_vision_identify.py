@@ -146,3 +146,292 @@ def test_without_a_prior_a_chain_with_a_gap_is_not_named_across_it_when_strict()
     # with the calibrated sense the range-only naming across the gap is allowed
     ids = assign(np.array([j1, j3, tip]), LENGTHS, TOL_MM, j1_prior=np.zeros(2), j1_tol=8.0, flexion_sign=1.0)
     assert ids.get("J1") == 0 and ids.get("J3") == 1 and ids.get("TIP") == 2
+
+
+# --- the rest of the search's rules, one at a time (from the mutmut survivors) ------------------------------------
+def unit(deg):
+    return np.array([math.cos(math.radians(deg)), math.sin(math.radians(deg))])
+
+
+def test_the_default_sense_is_flexion_positive():
+    # relative joint angles in (-20°, 175°) when flexion_sign is left out: 100° and -15° bends are both inside
+    for b1, b2 in ((100.0, 40.0), (30.0, -15.0)):
+        pts = chain(20.0, b1, b2)
+        assert assign(pts, LENGTHS, TOL_MM, j1_prior=np.zeros(2), j1_tol=8.0) == \
+            {"J1": 0, "J2": 1, "J3": 2, "TIP": 3}, (b1, b2)
+
+
+@pytest.mark.parametrize("beta2, named", [(-20.5, False), (-19.5, True), (174.5, True), (175.5, False)])
+def test_the_direction_gate_is_minus_20_to_175_degrees(beta2, named):
+    assert ("TIP" in ids_of(chain(20.0, 30.0, beta2), bends=None)) is named
+
+
+def test_when_the_sense_is_unknown_either_sense_is_named():
+    # a wide bend (100°) in both senses: each sense's chain must be searched with its own sign (and the tolerance)
+    full = {"J1": 0, "J2": 1, "J3": 2, "TIP": 3}
+    for pts in (chain(20.0, 100.0, 40.0), mirrored(chain(20.0, 100.0, 40.0))):
+        assert assign(pts, LENGTHS, TOL_MM, j1_prior=np.zeros(2), j1_tol=8.0, flexion_sign=None) == full
+    beta1 = 30.0
+    on = math.degrees(0.8 * math.radians(beta1)) + 20.0
+    for pts in (chain(20.0, beta1, on), mirrored(chain(20.0, beta1, on))):
+        assert assign(pts, LENGTHS, TOL_MM, j1_prior=np.zeros(2), j1_tol=8.0, flexion_sign=None,
+                      bends=bend_curve()) == full
+
+
+def test_a_tie_between_the_two_senses_goes_to_flexion_positive():
+    # J1-J2-J3 straight along x, two TIP blobs mirror images of each other: +40° in one sense, +40° in the other,
+    # exactly the same cost (same distances); the model's sense (+1) wins the tie
+    j1, j2, j3 = np.array([0.0, 0.0]), np.array([44.0, 0.0]), np.array([71.0, 0.0])
+    tip_pos = j3 + 20.0 * unit(40.0)
+    tip_neg = tip_pos * np.array([1.0, -1.0])
+    for pts, want in ((np.array([j1, j2, j3, tip_neg, tip_pos]), 4), (np.array([j1, j2, j3, tip_pos, tip_neg]), 3)):
+        ids = assign(pts, LENGTHS, TOL_MM, j1_prior=np.zeros(2), j1_tol=8.0, flexion_sign=None)
+        assert ids == {"J1": 0, "J2": 1, "J3": 2, "TIP": want}
+
+
+def test_strict_a_locked_j1_may_stand_alone_but_no_other_marker_may():
+    strict = dict(j1_prior=np.zeros(2), j1_tol=8.0, flexion_sign=None)
+    assert assign(np.zeros((1, 2)), LENGTHS, TOL_MM, **strict) == {"J1": 0}
+    # a blob fitting no link from J1 is not named as a lone J3 (or TIP) after the gap
+    assert assign(np.array([[0.0, 0.0], 60.0 * unit(50.0)]), LENGTHS, TOL_MM, **strict) == {"J1": 0}
+
+
+def test_strict_without_a_prior_two_neighbours_name_each_other():
+    # J1 and J2 at l1 apart, nothing else: each has a named neighbour, so both are named (neither is lone)
+    pts = np.array([[0.0, 0.0], 44.0 * unit(20.0)])
+    assert assign(pts, LENGTHS, TOL_MM, j1_prior=None, j1_tol=8.0, flexion_sign=None) == {"J1": 0, "J2": 1}
+
+
+def test_j1_is_measured_from_the_prior_wherever_it_is():
+    prior = np.array([10.0, -5.0])
+    pts = chain(20.0, 30.0, 40.0) + prior
+    assert assign(pts, LENGTHS, TOL_MM, j1_prior=prior, j1_tol=8.0) == {"J1": 0, "J2": 1, "J3": 2, "TIP": 3}
+
+
+def test_the_gates_are_inclusive_at_their_tolerances():
+    # distances exact in floating point (3-4-5, along an axis): J1 at exactly j1_tol, a link at exactly its tol
+    pts = chain(20.0, 30.0, 40.0) + np.array([3.0, 4.0])
+    assert assign(pts, LENGTHS, TOL_MM, j1_prior=np.zeros(2), j1_tol=5.0)["J1"] == 0
+    # (and J1's blob, within range of J2, is not taken again for the TIP across the missing J3)
+    assert ids_of(np.array([[0.0, 0.0], [LENGTHS[0] + TOL_MM, 0.0]]), bends=None) == {"J1": 0, "J2": 1}
+
+
+def test_a_tolerance_per_link():
+    per_link = (4.0, 4.0, 1.0)
+    long_tip = chain(20.0, 30.0, 40.0, (LENGTHS[0], LENGTHS[1], LENGTHS[2] + 2.0))
+    assert "TIP" in assign(long_tip, LENGTHS, TOL_MM, j1_prior=np.zeros(2), j1_tol=8.0)
+    assert "TIP" not in assign(long_tip, LENGTHS, per_link, j1_prior=np.zeros(2), j1_tol=8.0)
+    long_j2 = chain(20.0, 30.0, 40.0, (LENGTHS[0] + 3.0, LENGTHS[1], LENGTHS[2]))
+    assert assign(long_j2, LENGTHS, per_link, j1_prior=np.zeros(2), j1_tol=8.0) == \
+        {"J1": 0, "J2": 1, "J3": 2, "TIP": 3}
+
+
+@pytest.mark.parametrize("dist, want", [
+    (3.0, {"J1": 0}),                        # under 0.2 l2 from J1 (and under 0.2 l3): nothing
+    (0.2 * LENGTHS[1], {"J1": 0, "J3": 1}),  # exactly 0.2 l2: the range's lower end is inclusive
+    (7.0, {"J1": 0, "J3": 1}),
+    (20.0, {"J1": 0, "J3": 1}),
+    (LENGTHS[0] + LENGTHS[1] + 2 * TOL_MM, {"J1": 0, "J3": 1}),     # exactly l1 + l2 + both tolerances
+    (LENGTHS[0] + LENGTHS[1] + 2 * TOL_MM + 0.5, {"J1": 0, "TIP": 1}),   # past J3's range, inside TIP's
+    (150.0, {"J1": 0}),
+])
+def test_across_a_missing_j2_only_a_range_names_j3(dist, want):
+    # J2 not seen: J3 is named by its distance from J1 alone, within [0.2 l2, l1 + l2 + tol1 + tol2]
+    assert ids_of(np.array([[0.0, 0.0], [dist, 0.0]]), bends=None) == want
+
+
+def test_with_j1_missing_the_prior_stands_in_with_its_tolerance_added():
+    # J1 not seen: J2 must lie at l1 from the prior within tol + j1_tol (here 5 mm long: named)
+    rest = chain(20.0, 30.0, 40.0)[1:]
+    assert ids_of(rest + 5.0 * unit(20.0), bends=None) == {"J2": 0, "J3": 1, "TIP": 2}
+    # 14 mm short of l1 is past tol + j1_tol: not J2 (J3 and TIP are then named by range, then link)
+    ids = ids_of(rest - 14.0 * unit(20.0), bends=None)
+    assert "J2" not in ids and ids == {"J3": 1, "TIP": 2}
+    # the whole chain far from the prior: nothing
+    assert ids_of(rest + np.array([300.0, 0.0]), bends=None) == {}
+    # J3 by range from the prior: up to l1 + l2 + tol1 + tol2 + j1_tol (87 mm here)
+    assert ids_of(np.array([[85.0, 0.0]]), bends=None) == {"J3": 0}
+
+
+def test_across_a_missing_j3_the_tip_is_named_only_within_range_of_j2():
+    j1, j2 = chain(20.0, 30.0, 40.0)[:2]
+    for dist, named in ((40.0, True), (70.0, False), (200.0, False)):
+        ids = ids_of(np.array([j1, j2, j2 + dist * unit(50.0)]), bends=None)
+        assert ids == ({"J1": 0, "J2": 1, "TIP": 2} if named else {"J1": 0, "J2": 1}), dist
+
+
+def test_the_blob_order_does_not_matter():
+    j1, j2, j3, tip = chain(20.0, 30.0, 40.0)
+    far = np.array([400.0, 400.0])
+    pts = np.array([tip, j3, far, j2, j1])
+    assert ids_of(pts, bends=None) == {"J1": 4, "J2": 3, "J3": 1, "TIP": 0}
+    # across a gap too: a blob out of range listed before J3
+    assert ids_of(np.array([j1, far, [30.0, 0.0]]), bends=None) == {"J1": 0, "J3": 2}
+
+
+def test_a_blob_without_a_position_is_never_named_and_hides_no_other():
+    pts = np.vstack([[np.nan, np.nan], chain(20.0, 30.0, 40.0)])
+    assert ids_of(pts, bends=None) == {"J1": 1, "J2": 2, "J3": 3, "TIP": 4}
+
+
+def test_the_prediction_is_off_without_a_tolerance_and_on_with_a_small_one():
+    j1, j2, j3, tip = chain(20.0, 30.0, 40.0)
+    other = chain(20.0, 30.0, 60.0)[3]
+    pts = np.array([j1, j2, j3, other, tip])
+    kw = dict(j1_prior=np.zeros(2), j1_tol=8.0, predicted={"TIP": pts[4]})
+    assert assign(pts, LENGTHS, TOL_MM, **kw)["TIP"] == 3             # default: no prediction (the first blob)
+    assert assign(pts, LENGTHS, TOL_MM, predict_tol=0.0, **kw)["TIP"] == 3
+    assert assign(pts, LENGTHS, TOL_MM, predict_tol=0.5, **kw)["TIP"] == 4
+
+
+def test_allowed_masks_which_blobs_may_take_a_name():
+    j1, j2, j3, tip = chain(20.0, 30.0, 40.0)
+    other = chain(20.0, 30.0, 60.0)[3]
+    pts = np.array([j1, j2, j3, other, tip])
+    mask = np.array([False, False, False, False, True])
+    assert ids_of(pts, bends=None, allowed={"TIP": mask})["TIP"] == 4
+    assert "TIP" not in ids_of(pts, bends=None, allowed={"TIP": ~mask & (np.arange(5) != 3)})
+
+
+def test_a_blob_seen_twice_is_named_once_the_first():
+    # the same TIP detected twice (identical positions), 2° off the curve (a bend cost > 0): the first is taken
+    beta1 = 40.0
+    on = math.degrees(0.8 * math.radians(beta1)) + 20.0
+    pts = chain(15.0, beta1, on + 2.0)
+    pts = np.vstack([pts, pts[3]])
+    assert ids_of(pts, bends=bend_curve())["TIP"] == 3
+    assert ids_of(pts, bends=None)["TIP"] == 3
+
+
+def test_below_the_models_range_of_the_first_bend_j3_is_refused_too():
+    b1c, _, _ = bend_curve()
+    below = chain(15.0, math.degrees(b1c.min()) - 2 * BEND_TOL_DEG, 0.0)[:3]
+    assert "J3" not in ids_of(below, bends=bend_curve())
+
+
+@pytest.mark.parametrize("beta2, tip_named", [(50.0, True), (12.0, False), (92.0, False)])
+def test_with_j1_missing_the_second_bend_alone_must_lie_within_the_models_range(beta2, tip_named):
+    # J1 not seen: only θ3−θ2 is measurable; the model's range of it is [28°, 76°] (0.8 β1 + 20° over β1 10°-70°),
+    # tolerance 8°: 50° inside, 12° and 92° 16° outside
+    _, b2c, _ = bend_curve()
+    assert (math.degrees(b2c.min()), math.degrees(b2c.max())) == pytest.approx((28.0, 76.0))
+    pts = chain(15.0, 40.0, beta2)[1:]
+    ids = ids_of(pts, bends=bend_curve())
+    assert ids == ({"J2": 0, "J3": 1, "TIP": 2} if tip_named else {"J2": 0, "J3": 1})
+
+
+def test_the_bend_cost_in_closed_form():
+    from rig.vision._identify import _bend_cost
+    # J1 (0,0), J2 (1,0), J3 (2,1): a first bend of exactly 45°; the TIP missing, so only its range counts
+    named = {"J1": np.array([0.0, 0.0]), "J2": np.array([1.0, 0.0]), "J3": np.array([2.0, 1.0])}
+    b1_curve, b2_curve = np.array([np.pi / 2, 2.0]), np.array([0.0, 1.0])
+    dev = np.pi / 2 - np.pi / 4                                          # exact in floating point
+    assert _bend_cost(named, 1.0, (b1_curve, b2_curve, 2 * dev)) == pytest.approx((3 * 0.5) ** 2)
+    assert _bend_cost(named, 1.0, (b1_curve, b2_curve, dev)) == pytest.approx(9.0)   # at the tolerance: kept
+    assert _bend_cost(named, 1.0, (b1_curve, b2_curve, 0.9 * dev)) == np.inf
+    inside = (np.array([0.5, 1.0]), b2_curve, 0.1)
+    assert _bend_cost(named, 1.0, inside) == 0.0
+    assert _bend_cost({k: named[k] for k in ("J1", "J2")}, 1.0, (b1_curve, b2_curve, dev)) == 0.0   # none
+
+
+def test_the_search_cost_in_closed_form():
+    # costs (module docstring): squared residuals in units of a third of each tolerance, 30 a missing marker,
+    # the prediction's (distance / predict_tol)² capped at 4, the bend's (dev / (tol/3))²
+    from rig.vision._identify import _assign
+
+    def cost(points, **kw):
+        kw = {"j1_prior": np.zeros(2), "j1_tol": 8.0, "predicted": None, "predict_tol": 0.0, "flexion_sign": 1.0,
+              "strict": False, "allowed": {}, "bends": None, **kw}
+        return _assign(points, LENGTHS, TOL_MM, **kw)[1]
+
+    j1 = 2.0 * unit(70.0)                                  # 2 mm off the prior
+    j2 = j1 + (LENGTHS[0] + 1.0) * unit(20.0)              # l1 + 1
+    j3 = j2 + (LENGTHS[1] - 2.0) * unit(50.0)              # l2 - 2, TIP not seen
+    pts = np.array([j1, j2, j3])
+    geometric = (2.0 / (8.0 / 3)) ** 2 + (3 * 1.0 / TOL_MM) ** 2 + (3 * 2.0 / TOL_MM) ** 2 + 30.0
+    assert cost(pts) == pytest.approx(geometric)
+    predicted = {"J2": j2 + np.array([1.5, 0.0]), "J3": j3 + np.array([10.0, 0.0])}
+    assert cost(pts, predicted=predicted, predict_tol=3.0) == pytest.approx(geometric + (1.5 / 3.0) ** 2 + 4.0)
+    # no prior: J1 is free
+    assert cost(chain(20.0, 30.0, 40.0), j1_prior=None) == pytest.approx(0.0, abs=1e-9)
+    # strict, J2 missing: J3 starts a new stretch, free; TIP at l3
+    full = chain(20.0, 30.0, 40.0)
+    assert cost(full[[0, 2, 3]], strict=True) == pytest.approx(30.0, abs=1e-9)
+    # the bend's cost adds to the links'
+    beta1 = 40.0
+    on = math.degrees(0.8 * math.radians(beta1)) + 20.0
+    pts = chain(15.0, beta1, on + 2.0, (LENGTHS[0] + 1.0, LENGTHS[1], LENGTHS[2]))
+    dev = curve_distance_deg(beta1, on + 2.0)
+    assert cost(pts, bends=bend_curve()) == pytest.approx((3 * 1.0 / TOL_MM) ** 2 + (3 * dev / BEND_TOL_DEG) ** 2,
+                                                          rel=1e-6)
+
+
+# --- proven_chain: naming without a calibration or a locked J1 ----------------------------------------------------
+REL_TOL = 0.12 * np.asarray(LENGTHS)     # VisionConfig.uncalibrated_tol, per link
+
+
+def proven(points, bends=bend_curve(), sign=None):
+    from rig.vision._identify import proven_chain
+    return proven_chain(np.asarray(points, float), LENGTHS, REL_TOL, bends, sign)
+
+
+def test_three_consecutive_markers_are_named_whichever_stretch_and_order():
+    beta1 = 40.0
+    on = math.degrees(0.8 * math.radians(beta1)) + 20.0
+    pts = chain(15.0, beta1, on)
+    assert proven(pts[:3]) == {"J1": 0, "J2": 1, "J3": 2}
+    assert proven(pts[1:]) == {"J2": 0, "J3": 1, "TIP": 2}
+    assert proven(pts[[2, 0, 1]]) == {"J1": 1, "J2": 2, "J3": 0}
+    assert proven(pts[[3, 1, 2]]) == {"J2": 1, "J3": 2, "TIP": 0}
+
+
+def test_a_chain_is_proven_only_with_exactly_three_candidates():
+    pts = chain(15.0, 40.0, 52.0)
+    assert proven(pts) == {}
+    assert proven(pts[:2]) == {}
+    assert proven(np.vstack([pts[:3], [[300.0, 300.0]]])) == {}
+
+
+def test_two_stretches_through_the_same_three_blobs_prove_nothing():
+    # sides 44, 27, 20: A-B-C fits J1-J2-J3 (44, 27), B-C-A fits J2-J3-TIP (27, 20)
+    a, b = np.array([0.0, 0.0]), np.array([44.0, 0.0])
+    # C at 27 from B and 20 from A (law of cosines)
+    x = (44.0 ** 2 + 20.0 ** 2 - 27.0 ** 2) / (2 * 44.0)
+    c = np.array([x, math.sqrt(20.0 ** 2 - x ** 2)])
+    assert np.hypot(*(c - b)) == pytest.approx(27.0) and np.hypot(*c) == pytest.approx(20.0)
+    assert proven([a, b, c], bends=None) == {}
+
+
+@pytest.mark.parametrize("which", [0, 1])
+@pytest.mark.parametrize("factor, named", [(0.9, True), (1.1, False)])
+def test_a_link_off_by_more_than_its_tolerance_proves_nothing(which, factor, named):
+    lengths = list(LENGTHS)
+    lengths[which] += factor * REL_TOL[which]
+    pts = chain(15.0, 40.0, 52.0, tuple(lengths))[:3]
+    assert (proven(pts) == {"J1": 0, "J2": 1, "J3": 2}) is named
+    lengths = list(LENGTHS)
+    lengths[which + 1] -= factor * REL_TOL[which + 1]
+    pts = chain(15.0, 40.0, 52.0, tuple(lengths))[1:]
+    assert (proven(pts) == {"J2": 0, "J3": 1, "TIP": 2}) is named
+
+
+@pytest.mark.parametrize("stretch", ["first", "second"])
+@pytest.mark.parametrize("past_deg, named", [(-0.5, True), (0.5, False)])
+def test_the_bend_between_the_two_links_must_lie_within_the_models_range(stretch, past_deg, named):
+    b1c, b2c, tol = bend_curve()
+    curve = b1c if stretch == "first" else b2c
+    for edge, outward in ((math.degrees(curve.max()), 1.0), (math.degrees(curve.min()), -1.0)):
+        bend = edge + outward * (math.degrees(tol) + past_deg)
+        pts = chain(15.0, bend, 0.0)[:3] if stretch == "first" else chain(15.0, 40.0, bend)[1:]
+        want = {"J1": 0, "J2": 1, "J3": 2} if stretch == "first" else {"J2": 0, "J3": 1, "TIP": 2}
+        assert (proven(pts) == want) is named, (stretch, bend)
+
+
+def test_the_bend_sense_when_it_is_known_and_either_when_it_is_not():
+    pts = chain(15.0, 40.0, 52.0)[:3]
+    want = {"J1": 0, "J2": 1, "J3": 2}
+    assert proven(pts, sign=1.0) == want and proven(pts, sign=None) == want
+    assert proven(mirrored(pts), sign=None) == want
+    assert proven(mirrored(pts), sign=1.0) == {}
+    assert proven(mirrored(pts), sign=-1.0) == want
+    assert proven(pts, sign=-1.0) == {}
