@@ -33,7 +33,8 @@ def board_pose(calibration: Calibration, image_points, object_points) -> tuple[n
     img = np.asarray(image_points, np.float64).reshape(-1, 2)
     K, dist = calibration.camera_matrix, calibration.dist_coeffs
     ok, rvec, tvec = cv2.solvePnP(obj, img, K, dist, flags=cv2.SOLVEPNP_IPPE)
-    if not ok:
+    # points all on one line (one row of a partly covered board): IPPE "succeeds" with a NaN pose
+    if not ok or not (np.isfinite(rvec).all() and np.isfinite(tvec).all()):
         raise CalibrationError("could not compute the board pose (solvePnP failed); retake the image with the "
                                "whole board sharp and in view")
     rvec, tvec = cv2.solvePnPRefineLM(obj, img, K, dist, rvec, tvec)
