@@ -174,3 +174,24 @@ EQUIVALENT.update({
     (_C, "x_stroke_velocity__mutmut_51"): ("return np.nan_to_num(v, posinf=0.0, neginf=0.0)",
                                           "nan_to_num's default for nan is 0.0"),
 })
+
+# rig/vision/_identify.py
+_I = "rig/vision/_identify.py"
+_TOL_DTYPE = ("tol is a float or a float64 array (the detector: identity_tol_mm, or uncalibrated_tol x the lengths), "
+              "which asarray keeps as is; an int tolerance gives the same sums and quotients")
+_IDS_WRITTEN = ("best['ids'] is always written before it is read: the all-missing chain is always searched (nothing "
+                "is pruned while best['cost'] is inf) and reaches the end at a finite cost (no lone marker, no bend)")
+_EXTRA_UNREAD = ("extra_tol is read only when last_pt is set; with last_pt None the next named marker passes 0.0 and a "
+                 "missing one passes last_pt None on, so this value is never read")
+EQUIVALENT.update({
+    (_I, "x__assign__mutmut_8"): ("tols = np.broadcast_to(np.asarray(tol, None), (3,))", _TOL_DTYPE),
+    (_I, "x__assign__mutmut_10"): ("tols = np.broadcast_to(np.asarray(tol, ), (3,))", _TOL_DTYPE),
+    (_I, "x__assign__mutmut_15"): ('best = {"cost": np.inf, "XXidsXX": {}}', _IDS_WRITTEN),
+    (_I, "x__assign__mutmut_16"): ('best = {"cost": np.inf, "IDS": {}}', _IDS_WRITTEN),
+    (_I, "x__assign__mutmut_218"): ("search(k + 1, None, None, None, None, used, cost + _MISSING_COST, ids)",
+                                    _EXTRA_UNREAD),
+    (_I, "x__assign__mutmut_232"): ("search(k + 1, None, None, 1.0, None, used, cost + _MISSING_COST, ids)",
+                                    _EXTRA_UNREAD),
+    (_I, "x__assign__mutmut_253"): ("search(0, None, None, None, None, frozenset(), 0.0, {})", _EXTRA_UNREAD),
+    (_I, "x__assign__mutmut_266"): ("search(0, None, None, 1.0, None, frozenset(), 0.0, {})", _EXTRA_UNREAD),
+})

@@ -223,7 +223,7 @@ MODULES: dict[str, tuple[str, ...]] = {
                                          "tests/test_twin_watchdog.py"),
     "rig/sim/_actuator.py": ("tests/test_hardware_sim.py", "tests/test_twin_watchdog.py"),
     "rig/vision/_identify.py": ("tests/test_vision_identify.py", "tests/test_vision_replay.py"),
-    "rig/calibration/_plane.py": ("tests/test_calibrate_plane.py",),
+    "rig/calibration/_plane.py": ("tests/test_plane_units.py", "tests/test_calibrate_plane.py"),
     "rig/run/_compare.py": ("tests/test_compare_units.py", "tests/test_run_plan.py", "tests/test_run_sim.py"),
     "rig/analysis/_compare.py": ("tests/test_compare_units.py", "tests/test_analysis_core.py"),
     "rig/data/_writer.py": ("tests/test_data_writer.py", "tests/test_data_dataset.py",

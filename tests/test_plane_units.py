@@ -93,6 +93,14 @@ def test_board_pose_is_the_least_squares_pose_and_its_rms_the_reprojection_rms()
     assert 0.2 < rms < 0.8                                   # the noise's own RMS (0.4 √2 ≈ 0.57)
 
 
+def test_board_pose_takes_integer_coordinates():
+    # a board of whole-mm points and pixels rounded to whole pixels (a hand-measured target): still solved
+    obj = board_points().astype(int)
+    img = np.round(project(INTRINSICS, obj, RVEC_B, TVEC_B)).astype(int)
+    rvec, tvec, rms = board_pose(INTRINSICS, img, obj)
+    assert np.allclose(tvec, TVEC_B, atol=0.5) and 0.1 < rms < 0.5      # rounding: ~0.4 px RMS
+
+
 def test_a_failed_solve_is_one_clear_error(monkeypatch):
     monkeypatch.setattr(plane_mod.cv2, "solvePnP", lambda *a, **k: (False, None, None))
     with pytest.raises(CalibrationError, match=r"^could not compute the board pose \(solvePnP failed\); retake the "
@@ -116,6 +124,8 @@ def test_the_model_frame_follows_its_definition(origin, angle, flip_y, height):
 def test_the_frame_defaults_are_the_board_frame():
     rvec, tvec = plane_from_board(RVEC_B.tolist(), TVEC_B.reshape(3, 1))
     assert np.allclose(rot(rvec), rot(RVEC_B), atol=1e-12) and np.allclose(tvec, TVEC_B, atol=1e-12)
+    rvec, tvec = plane_from_board([0, 0, 0], [0, 0, 300])               # integers: a board square on
+    assert np.allclose(rvec, 0.0) and np.allclose(tvec, [0.0, 0.0, 300.0])
 
 
 # --- calibrate_plane (the detector replaced by exact points) --------------------------------------------------
@@ -178,6 +188,14 @@ def test_calibrate_plane_sets_the_plane_and_reports_it(exact):
     x1 = project(INTRINSICS, model_to_camera(np.array([[1.0, 0.0]]), origin, angle, False, 0.0), np.zeros(3),
                  np.zeros(3))[0]
     assert report["mm_per_px"] == pytest.approx(1.0 / np.hypot(*(x1 - j1)), rel=1e-6)
+
+
+def test_calibrate_plane_defaults_are_the_board_frame(exact):
+    cal, _ = calibrate_plane(blank(), INTRINSICS, make_board("chessboard", "9x6", 20.0))
+    assert np.allclose(rot(cal.plane.rvec), rot(RVEC_B), atol=1e-7) and np.allclose(cal.plane.tvec, TVEC_B, atol=1e-5)
+    q = cal.quality["plane"]
+    assert (q["image"], q["origin_mm"], q["angle_deg"], q["flip_y"], q["height_mm"]) == ("image", [0.0, 0.0], 0.0,
+                                                                                          False, 0.0)
 
 
 def test_flip_and_height_reach_the_plane_and_its_record(exact):
@@ -283,33 +301,56 @@ def near_segment(shape, a, b, r):
 
 def test_the_drawn_axes_red_along_x_green_along_y_and_j1_in_blue():
     gray = np.full((SIM.image_size[1], SIM.image_size[0]), 90, np.uint8)
-    out = draw_plane_axes(gray, SIM, 30.0)
-    assert out.shape == gray.shape + (3,) and out.dtype == np.uint8 and (gray == 90).all()
+    full = draw_plane_axes(gray, SIM, 30.0)
+    assert full.shape == gray.shape + (3,) and full.dtype == np.uint8 and (gray == 90).all()
     o, x, y = SIM.plane_to_pixel([[0, 0], [30.0, 0], [0, 30.0]])
+    # look at the drawing's neighbourhood only (nothing is drawn elsewhere)
+    x0, y0 = (np.floor(np.min([o, x, y], axis=0)) - 40).astype(int)
+    x1, y1 = (np.ceil(np.max([o, x, y], axis=0)) + 40).astype(int)
+    assert (full[:y0] == 90).all() and (full[y1:] == 90).all() and (full[:, :x0] == 90).all() and \
+        (full[:, x1:] == 90).all()
+    out = full[y0:y1, x0:x1]
+    o, x, y = o - [x0, y0], x - [x0, y0], y - [x0, y0]
+    at = lambda q: out[int(round(q[1])), int(round(q[0]))]  # noqa: E731
+    exact = lambda bgr: (out == np.array(bgr, np.uint8)).all(axis=2)  # noqa: E731
     red, green, blue = colour_mask(out, (0, 0, 255)), colour_mask(out, (0, 200, 0)), colour_mask(out, (255, 0, 0))
     L = np.hypot(*(x - o))
-    # the shaft, thickness 2: pixels on the line between the ends, none further than the arrow head reaches
-    mid = np.round((o + x) / 2).astype(int)
-    assert red[mid[1], mid[0]] and green[tuple(np.round((o + y) / 2).astype(int))[::-1]]
+    # the shafts end at the axes' 30 mm points, in exactly red (0, 0, 255) and green (0, 200, 0)
+    assert tuple(at(x)) == (0, 0, 255) and tuple(at(y)) == (0, 200, 0)
+    assert tuple(at((o + x) / 2)) == (0, 0, 255) and tuple(at((o + y) / 2)) == (0, 200, 0)
     assert not (red & ~near_segment(red.shape, o, x, 0.15 * L + 3)).any()
     assert not (green & ~near_segment(green.shape, o, y, 0.15 * np.hypot(*(y - o)) + 3)).any()
-    width = red[mid[1] - 6:mid[1] + 7, mid[0]].sum() if abs(x - o)[0] > abs(x - o)[1] else \
-        red[mid[1], mid[0] - 6:mid[0] + 7].sum()
-    assert 1 <= width <= 3
+    # 2 px thick and anti-aliased (cv2 LINE_AA: blended edge pixels; a 3 px line covers 5 strong pixels across)
+    mid = np.round((o + x) / 2).astype(int)
+    column = out[mid[1] - 6:mid[1] + 7, mid[0]].astype(int)
+    strong = (column[:, 2] >= 200) & (column[:, :2] <= 60).all(axis=1)
+    blended = (column[:, 2] > column[:, 0] + 20) & (column[:, 2] < 200)
+    assert 2 <= strong.sum() <= 3 and blended.any()
+    midy = np.round((o + y) / 2).astype(int)
+    row = out[midy[1], midy[0] - 6:midy[0] + 7].astype(int)
+    assert 2 <= ((row[:, 1] >= 180) & (row[:, 0] <= 60)).sum() <= 3 and ((row[:, 1] > row[:, 0] + 20) &
+                                                                        (row[:, 1] < 180)).any()
     # the arrow heads: 0.15 of the shaft at ±45° back from the tip (cv2.arrowedLine's tipLength)
-    back = (o - x) / L
-    for s in (1.0, -1.0):
-        c, si = math.cos(s * math.pi / 4), math.sin(s * math.pi / 4)
-        end = x + 0.15 * L * np.array([c * back[0] - si * back[1], si * back[0] + c * back[1]])
-        assert near_segment(red.shape, end, end, 2.5)[red].any(), s
-    # J1: a ring of radius 5 (not filled) and the label up and right of it, both blue
+    for tip, mask in ((x, red), (y, green)):
+        length = np.hypot(*(tip - o))
+        back = (o - tip) / length
+        for s in (1.0, -1.0):
+            c, si = math.cos(s * math.pi / 4), math.sin(s * math.pi / 4)
+            end = tip + 0.15 * length * np.array([c * back[0] - si * back[1], si * back[0] + c * back[1]])
+            assert near_segment(mask.shape, end, end, 2.0)[mask].any(), (tip, s)
+    # J1: a ring of radius 5, 2 px (a 3 px ring has ~160 strong pixels, this one ~110), and the label up and
+    # right of it, both exactly blue (255, 0, 0)
     yy, xx = np.mgrid[:red.shape[0], :red.shape[1]]
-    r = np.hypot(xx - o[0], yy - o[1])
-    ring = blue & (r <= 8)
-    assert ring.any() and (r[ring] >= 3).all() and (r[ring] <= 7).all()
-    label = blue & (xx >= int(round(o[0])) + 6) & (yy <= int(round(o[1])) - 6)
-    assert 20 <= label.sum() and (xx[label] <= o[0] + 6 + 30).all() and (yy[label] >= o[1] - 6 - 16).all()
-    assert not (blue & (r > 8) & ~((xx >= int(round(o[0])) + 5) & (yy <= int(round(o[1])) - 5))).any()
+    r = np.hypot(xx - round(o[0]), yy - round(o[1]))
+    strong_blue = (out[..., 0] >= 200) & (out[..., 1] <= 60) & (out[..., 2] <= 60)
+    ring = strong_blue & (r <= 9)
+    assert 4.7 < r[ring].mean() < 5.6 and r[ring].max() < 7.0 and 80 < ring.sum() < 140
+    assert (exact((255, 0, 0)) & (r <= 9)).any()
+    label = strong_blue & (xx >= round(o[0]) + 5) & (yy <= round(o[1]) - 5)
+    assert 35 <= label.sum() <= 75 and (exact((255, 0, 0)) & label).any()
+    assert xx[label].min() >= round(o[0]) + 6 and xx[label].max() <= round(o[0]) + 30
+    assert yy[label].max() <= round(o[1]) - 6 and yy[label].min() >= round(o[1]) - 22
+    assert not (strong_blue & (r > 9) & ~label).any()
     # a colour image is copied, not drawn on
     bgr = np.full(gray.shape + (3,), 90, np.uint8)
     assert np.array_equal(draw_plane_axes(bgr, SIM), draw_plane_axes(gray, SIM)) and (bgr == 90).all()
@@ -405,13 +446,21 @@ def test_detect_references_finds_the_calibrations_markers_only(stand):
     ids, px = detect_references(stand, SIM)
     assert sorted(ids) == [0, 1, 2, 3, 4] and px.shape == (5, 2)
     want = SIM.plane_to_pixel(np.array([STAND[i] for i in ids]))
-    assert np.abs(px - want).max() < 0.3
+    # subpixel corners: 0.2 px worst here (without the refinement 0.57 px)
+    assert np.hypot(*(px - want).T).max() < 0.3
     fewer = Calibration(SIM.camera_matrix, SIM.dist_coeffs, SIM.image_size,
                         plane=PlanePose(SIM.plane.rvec, SIM.plane.tvec, references=refs_of({1: STAND[1], 4: STAND[4]})))
     ids, px = detect_references(stand, fewer)
     assert sorted(ids) == [1, 4] and px.shape == (2, 2)
     ids, px = detect_references(blank(), SIM)
     assert ids == [] and px.shape == (0, 2)
+    # the calibration's dictionary is the one searched
+    five = {"dictionary": "DICT_5X5_50", "marker_mm": 10.0, "positions_mm": refs_of(STAND)["positions_mm"]}
+    cal5 = Calibration(SIM.camera_matrix, SIM.dist_coeffs, SIM.image_size,
+                       plane=PlanePose(SIM.plane.rvec, SIM.plane.tvec, references=five))
+    img5 = stand_image(SIM, five)
+    assert sorted(detect_references(img5, cal5)[0]) == [0, 1, 2, 3, 4]
+    assert detect_references(img5, SIM)[0] == [] and detect_references(stand, cal5)[0] == []
 
 
 def test_the_plane_from_the_stands_references_in_the_model_frame(stand):
