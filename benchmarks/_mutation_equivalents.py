@@ -181,6 +181,8 @@ _TOL_DTYPE = ("tol is a float or a float64 array (the detector: identity_tol_mm,
               "which asarray keeps as is; an int tolerance gives the same sums and quotients")
 _IDS_WRITTEN = ("best['ids'] is always written before it is read: the all-missing chain is always searched (nothing "
                 "is pruned while best['cost'] is inf) and reaches the end at a finite cost (no lone marker, no bend)")
+_PTS_DTYPE = ("the points (float64 from the detector) are only differenced, hypot-ed and multiplied: an int array "
+              "gives the same values (exact below 2**53)")
 _EXTRA_UNREAD = ("extra_tol is read only when last_pt is set; with last_pt None the next named marker passes 0.0 and a "
                  "missing one passes last_pt None on, so this value is never read")
 EQUIVALENT.update({
@@ -194,4 +196,15 @@ EQUIVALENT.update({
                                     _EXTRA_UNREAD),
     (_I, "x__assign__mutmut_253"): ("search(0, None, None, None, None, frozenset(), 0.0, {})", _EXTRA_UNREAD),
     (_I, "x__assign__mutmut_266"): ("search(0, None, None, 1.0, None, frozenset(), 0.0, {})", _EXTRA_UNREAD),
+    (_I, "x__assign__mutmut_151"): ("break", "unreachable: with strict set a missing marker passes last_pt None on "
+                                    "and J1's prior stands in at last_k 0 for J2 (consecutive), so the range branch "
+                                    "(and its 'if strict') is never reached"),
+    (_I, "x_proven_chain__mutmut_3"): ("pts = np.asarray(points, None)", _PTS_DTYPE),
+    (_I, "x_proven_chain__mutmut_5"): ("pts = np.asarray(points, )", _PTS_DTYPE),
+    (_I, "x_proven_chain__mutmut_15"): ("tols = np.broadcast_to(np.asarray(tol, None), (3,))", _TOL_DTYPE),
+    (_I, "x_proven_chain__mutmut_17"): ("tols = np.broadcast_to(np.asarray(tol, ), (3,))", _TOL_DTYPE),
+    (_I, "x_proven_chain__mutmut_97"): ("break", "there are exactly three points, so for a pair (i, j) only one k is "
+                                        "not i or j: nothing after it is left to skip"),
+    (_I, "x_proven_chain__mutmut_105"): ("fits.append(dict(zip(NAMES[start:start + 4], (i, j, k))))",
+                                         "zip stops at the three indices: the same three names either way"),
 })

@@ -435,3 +435,18 @@ def test_the_bend_sense_when_it_is_known_and_either_when_it_is_not():
     assert proven(mirrored(pts), sign=1.0) == {}
     assert proven(mirrored(pts), sign=-1.0) == want
     assert proven(pts, sign=-1.0) == {}
+
+
+def test_proven_chain_gates_are_inclusive():
+    from rig.vision._identify import proven_chain
+    tol4 = (4.0, 4.0, 4.0)                   # exact in floating point, as are the distances along the axes here
+    first = np.array([[0.0, 0.0], [LENGTHS[0] + 4.0, 0.0], [48.0 + 27.0 * math.cos(0.7), 27.0 * math.sin(0.7)]])
+    assert proven_chain(first, LENGTHS, tol4, None, 1.0) == {"J1": 0, "J2": 1, "J3": 2}
+    second = np.array([[0.0, 0.0], [LENGTHS[0], 0.0], [LENGTHS[0], LENGTHS[1] + 4.0]])
+    assert proven_chain(second, LENGTHS, tol4, None, 1.0) == {"J1": 0, "J2": 1, "J3": 2}
+    # a bend of exactly 45° (u = (44, 0), v = (a, a)) at either end of the model's range, no tolerance
+    a = LENGTHS[1] / math.sqrt(2.0)
+    bent = np.array([[-LENGTHS[0], 0.0], [0.0, 0.0], [a, a]])
+    for curve in (np.array([math.pi / 4, 1.2]), np.array([0.2, math.pi / 4])):
+        assert proven_chain(bent, LENGTHS, tol4, (curve, np.array([0.0, 1.0]), 0.0), 1.0) == \
+            {"J1": 0, "J2": 1, "J3": 2}
