@@ -208,3 +208,80 @@ EQUIVALENT.update({
     (_I, "x_proven_chain__mutmut_105"): ("fits.append(dict(zip(NAMES[start:start + 4], (i, j, k))))",
                                          "zip stops at the three indices: the same three names either way"),
 })
+
+# rig/calibration/_plane.py
+_P = "rig/calibration/_plane.py"
+_NEG = "numpy infers a dimension given as any negative size: reshape(-2, ...) is reshape(-1, ...)"
+_RODRIGUES_3 = "cv2.Rodrigues takes a rotation vector of shape (3,) as it takes (3, 1)"
+_NEAREST_ROTATION = ("R is only turned into rvec by cv2.Rodrigues, which keeps the rotation part (SVD) of the matrix: "
+                     "one of its orthogonal columns scaled by a positive factor gives the same rvec")
+_FLOAT_SUM = "tvec_board is only added to a float vector: an int or float array gives the same sum"
+_NO_CIRCLES = ("unreachable: a 'circles' (symmetric) grid is refused above (orientation_unique() is False), so only "
+               "'acircles' gets here")
+_TVEC_FLOAT = ("the plane's tvec comes from solvePnP or plane_from_board (float64): asarray keeps it; ints would give "
+               "the same values")
+_SATURATE = "OpenCV saturates a colour component to the image's uint8 range: 256 is drawn as 255"
+_CV_NONE = ("OpenCV takes None for that int argument as 0 / its default (font 0 = FONT_HERSHEY_SIMPLEX, thickness 1): "
+            "the same pixels (checked with cv2.putText)")
+_UTF8 = "codec names are case-insensitive: 'UTF-8' is the same codec as 'utf-8'"
+_FIRST_HASH = "only [0] of the split is used: the text before the first '#' is the same whatever the maxsplit"
+_C_FLAT = ("c is only used as c.reshape(-1, 2) (and undistort_normalized reshapes to (-1, 1, 2)): its own shape does "
+           "not matter")
+_C_DTYPE = ("c only goes to undistort_normalized, which converts to float64 itself (ArUco's float32 corners convert "
+            "exactly)")
+_SLICE_2_4 = "centre has 3 columns: centre[:, 2:4] is centre[:, 2:3]"
+_MM_FLOAT = ("mm is only used in float arithmetic (centred by a float mean, stacked with float zeros, multiplied by a "
+             "rotation): an int array gives the same values")
+_GUESS_SHAPE = ("solvePnP takes the (3,) initial guess as (3, 1), and tvec0 is reshaped to (3,) where it is used "
+                "afterwards")
+_ITERATIVE = "SOLVEPNP_ITERATIVE (0) is solvePnP's default flag: None or no flag is the same solve"
+_MOVED = ("moved is only used by plane_to_pixel, which hands rvec and tvec to projectPoints: (3, 1) and (3,) are the "
+          "same to it")
+_CHECK_FALSY = "forward() only tests check for truth: None is false like False"
+_POSE_FLOAT = "forward() returns float64 point arrays: asarray without float keeps them as they are"
+EQUIVALENT.update({
+    (_P, 'x_board_pose__mutmut_11'): ('obj = np.asarray(object_points, np.float64).reshape(-2, 3)', _NEG),
+    (_P, 'x_board_pose__mutmut_23'): ('img = np.asarray(image_points, np.float64).reshape(-2, 2)', _NEG),
+    (_P, 'x_board_pose__mutmut_88'): ('rms = float(np.sqrt(np.mean(np.sum((proj.reshape(-2, 2) - img) ** 2, axis=1))))', _NEG),
+    (_P, 'x_marker_centres_px__mutmut_13'): ('c = np.asarray(corners, np.float64).reshape(-2, 4, 2)', _NEG),
+    (_P, 'x_marker_centres_px__mutmut_29'): ('n = calibration.undistort_normalized(c.reshape(-2, 2)).reshape(-1, 4, 2)', _NEG),
+    (_P, 'x_marker_centres_px__mutmut_32'): ('n = calibration.undistort_normalized(c.reshape(-1, 2)).reshape(-2, 4, 2)', _NEG),
+    (_P, 'x_marker_centres_px__mutmut_87'): ('return px.reshape(-2, 2)', _NEG),
+    (_P, 'x_check_plane__mutmut_131'): ('rms = float(np.sqrt(np.mean(np.sum((proj.reshape(-2, 2) - centres) ** 2, axis=1))))', _NEG),
+    (_P, 'x_plane_from_board__mutmut_9'): ('Rb = cv2.Rodrigues(np.asarray(rvec_board, float).reshape(3, ))[0]', _RODRIGUES_3),
+    (_P, 'x_plane_from_board__mutmut_30'): ('Rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 2.0]])', _NEAREST_ROTATION),
+    (_P, 'x_plane_from_board__mutmut_35'): ('F = np.diag([2.0, -1.0, -1.0]) if flip_y else np.eye(3)   # a half turn about x: proper, keeps det R = +1', _NEAREST_ROTATION),
+    (_P, 'x_plane_from_board__mutmut_37'): ('F = np.diag([1.0, -2.0, -1.0]) if flip_y else np.eye(3)   # a half turn about x: proper, keeps det R = +1', _NEAREST_ROTATION),
+    (_P, 'x_plane_from_board__mutmut_39'): ('F = np.diag([1.0, -1.0, -2.0]) if flip_y else np.eye(3)   # a half turn about x: proper, keeps det R = +1', _NEAREST_ROTATION),
+    (_P, 'x_plane_from_board__mutmut_51'): ('t = Rb @ np.array([origin_mm[0], origin_mm[1], -height_mm]) + np.asarray(tvec_board, None).reshape(3)', _FLOAT_SUM),
+    (_P, 'x_plane_from_board__mutmut_53'): ('t = Rb @ np.array([origin_mm[0], origin_mm[1], -height_mm]) + np.asarray(tvec_board, ).reshape(3)', _FLOAT_SUM),
+    (_P, 'x_calibrate_plane__mutmut_32'): ('if board.pattern in ("XXcirclesXX", "acircles") and board.marker_mm:', _NO_CIRCLES),
+    (_P, 'x_calibrate_plane__mutmut_33'): ('if board.pattern in ("CIRCLES", "acircles") and board.marker_mm:', _NO_CIRCLES),
+    (_P, 'x__plane_report__mutmut_13'): ('tvec = np.asarray(out.plane.tvec, None)', _TVEC_FLOAT),
+    (_P, 'x__plane_report__mutmut_15'): ('tvec = np.asarray(out.plane.tvec, )', _TVEC_FLOAT),
+    (_P, 'x_draw_plane_axes__mutmut_43'): ('cv2.arrowedLine(vis, p(o), p(x), (0, 0, 256), 2, cv2.LINE_AA, tipLength=0.15)', _SATURATE),
+    (_P, 'x_draw_plane_axes__mutmut_81'): ('cv2.circle(vis, p(o), 5, (256, 0, 0), 2, cv2.LINE_AA)', _SATURATE),
+    (_P, 'x_draw_plane_axes__mutmut_112'): ('cv2.putText(vis, "J1", (p(o)[0] + 6, p(o)[1] - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (256, 0, 0), 1, cv2.LINE_AA)', _SATURATE),
+    (_P, 'x_draw_plane_axes__mutmut_88'): ('cv2.putText(vis, "J1", (p(o)[0] + 6, p(o)[1] - 6), None, 0.6, (255, 0, 0), 1, cv2.LINE_AA)', _CV_NONE),
+    (_P, 'x_draw_plane_axes__mutmut_91'): ('cv2.putText(vis, "J1", (p(o)[0] + 6, p(o)[1] - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 0, 0), None, cv2.LINE_AA)', _CV_NONE),
+    (_P, 'x_load_references__mutmut_20'): ('lines = raw.decode("UTF-8").splitlines()', _UTF8),
+    (_P, 'x_load_references__mutmut_32'): ('line = line.split("#", )[0].strip()', _FIRST_HASH),
+    (_P, 'x_load_references__mutmut_35'): ('line = line.split("#", 2)[0].strip()', _FIRST_HASH),
+    (_P, 'x_marker_centres_px__mutmut_6'): ('c = np.asarray(corners, np.float64).reshape(-1, 2)', _C_FLAT),
+    (_P, 'x_marker_centres_px__mutmut_7'): ('c = np.asarray(corners, np.float64).reshape(-1, 4, )', _C_FLAT),
+    (_P, 'x_marker_centres_px__mutmut_27'): ('n = calibration.undistort_normalized(c.reshape(-1, )).reshape(-1, 4, 2)', _C_FLAT),
+    (_P, 'x_marker_centres_px__mutmut_9'): ('c = np.asarray(corners, None).reshape(-1, 4, 2)', _C_DTYPE),
+    (_P, 'x_marker_centres_px__mutmut_11'): ('c = np.asarray(corners, ).reshape(-1, 4, 2)', _C_DTYPE),
+    (_P, 'x_marker_centres_px__mutmut_65'): ('rays = np.column_stack([centre[:, :2] / centre[:, 2:4], np.ones(len(centre))])', _SLICE_2_4),
+    (_P, 'x_calibrate_plane_from_references__mutmut_48'): ('mm = np.array([references[i] for i, _ in found], None)', _MM_FLOAT),
+    (_P, 'x_calibrate_plane_from_references__mutmut_50'): ('mm = np.array([references[i] for i, _ in found], )', _MM_FLOAT),
+    (_P, 'x_check_plane__mutmut_58'): ('rvec0 = np.asarray(calibration.plane.rvec, float).reshape(3, ).copy()', _GUESS_SHAPE),
+    (_P, 'x_check_plane__mutmut_69'): ('tvec0 = np.asarray(calibration.plane.tvec, float).reshape(3, ).copy()', _GUESS_SHAPE),
+    (_P, 'x_check_plane__mutmut_84'): ('None)', _ITERATIVE),
+    (_P, 'x_check_plane__mutmut_92'): (')', _ITERATIVE),
+    (_P, 'x_check_plane__mutmut_144'): ('moved = replace(calibration, plane=PlanePose(rvec.reshape(None), tvec.reshape(3)))', _MOVED),
+    (_P, 'x_check_plane__mutmut_146'): ('moved = replace(calibration, plane=PlanePose(rvec.reshape(3), tvec.reshape(None)))', _MOVED),
+    (_P, 'x_check_plane__mutmut_151'): ('pose = forward(design, np.radians(np.linspace(0.0, design.theta1_end, 9)), check=None).points', _CHECK_FALSY),
+    (_P, 'x_check_plane__mutmut_176'): ('true = {n: np.asarray(pose[n], None) for n in names}', _POSE_FLOAT),
+    (_P, 'x_check_plane__mutmut_178'): ('true = {n: np.asarray(pose[n], ) for n in names}', _POSE_FLOAT),
+})

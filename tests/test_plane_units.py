@@ -191,7 +191,8 @@ def test_calibrate_plane_sets_the_plane_and_reports_it(exact):
 
 
 def test_calibrate_plane_defaults_are_the_board_frame(exact):
-    cal, _ = calibrate_plane(blank(), INTRINSICS, make_board("chessboard", "9x6", 20.0))
+    colour = np.dstack([blank()] * 3)                         # a BGR image is taken as well as a grey one
+    cal, _ = calibrate_plane(colour, INTRINSICS, make_board("chessboard", "9x6", 20.0))
     assert np.allclose(rot(cal.plane.rvec), rot(RVEC_B), atol=1e-7) and np.allclose(cal.plane.tvec, TVEC_B, atol=1e-5)
     q = cal.quality["plane"]
     assert (q["image"], q["origin_mm"], q["angle_deg"], q["flip_y"], q["height_mm"]) == ("image", [0.0, 0.0], 0.0,
@@ -345,9 +346,12 @@ def test_the_drawn_axes_red_along_x_green_along_y_and_j1_in_blue():
     strong_blue = (out[..., 0] >= 200) & (out[..., 1] <= 60) & (out[..., 2] <= 60)
     ring = strong_blue & (r <= 9)
     assert 4.7 < r[ring].mean() < 5.6 and r[ring].max() < 7.0 and 80 < ring.sum() < 140
+    blended_blue = (out[..., 0].astype(int) > out[..., 2].astype(int) + 20) & (out[..., 0] < 200)
+    assert (blended_blue & (r <= 9)).any()                                   # anti-aliased ring
     assert (exact((255, 0, 0)) & (r <= 9)).any()
     label = strong_blue & (xx >= round(o[0]) + 5) & (yy <= round(o[1]) - 5)
     assert 35 <= label.sum() <= 75 and (exact((255, 0, 0)) & label).any()
+    assert (blended_blue & (xx >= round(o[0]) + 5) & (yy <= round(o[1]) - 5)).any()     # anti-aliased text
     assert xx[label].min() >= round(o[0]) + 6 and xx[label].max() <= round(o[0]) + 30
     assert yy[label].max() <= round(o[1]) - 6 and yy[label].min() >= round(o[1]) - 22
     assert not (strong_blue & (r > 9) & ~label).any()
@@ -522,6 +526,16 @@ def test_too_few_or_collinear_references_or_another_image_size_are_refused(stand
     with pytest.raises(CalibrationError, match=r"^image: the reference markers found lie on one line; uncover more "
                                                r"of them$"):
         calibrate_plane_from_references(img, INTRINSICS, line)
+    # 1.7 mm off the line: the spread across it (singular value 1.5 mm) is past the 1 mm tolerance, so the set is
+    # not called collinear (the solve itself may still find it too thin)
+    near = {**line, 5: (-47.0 + 1.7, 36.0)}
+    mm = np.array(list(near.values()))
+    assert 1.0 < np.linalg.svd(mm - mm.mean(axis=0), compute_uv=False)[-1] < 2.0
+    img = stand_image(SIM, refs_of(near))
+    try:
+        calibrate_plane_from_references(img, INTRINSICS, near)
+    except CalibrationError as exc:
+        assert "one line" not in str(exc)
     with pytest.raises(CalibrationError, match=r"^image: image is 640x480 but the intrinsics are for 1280x720; use "
                                                r"the same camera mode$"):
         calibrate_plane_from_references(np.zeros((480, 640), np.uint8), INTRINSICS, STAND)
@@ -588,6 +602,28 @@ def test_a_camera_turned_in_the_plane_turns_every_angle(monkeypatch):
     assert r["ok"] is False                                          # 0.5° > 0.25°
     assert check_plane(None, SIM, DESIGN, max_shift_mm=10.0, max_theta_deg=r["theta_error_deg"])["ok"] is True
     assert check_plane(None, SIM, DESIGN, max_shift_mm=10.0, max_theta_deg=0.499)["ok"] is False
+
+
+def test_a_camera_tilted_about_the_plane_x_axis_shifts_the_flexed_points_most(monkeypatch):
+    from rig.model._kinematics import forward
+    exact_references(monkeypatch, bumped(SIM, rotate_deg=(0.5, 0.0, 0.0)))
+    r = check_plane(None, SIM, DESIGN, max_shift_mm=10.0, max_theta_deg=10.0)
+    # a turn about x moves a plane point by 2 sin(0.25°) |y|: the largest |y| over the stroke (flexed, at its end)
+    pose = forward(DESIGN, np.radians(np.linspace(0.0, DESIGN.theta1_end, 9)), check=False).points
+    y_max = max(float(np.nanmax(np.abs(np.asarray(pose[n], float)[:, 1]))) for n in ("J1", "J2", "J3", "TIP"))
+    assert r["shift_mm"] == pytest.approx(2 * math.sin(math.radians(0.25)) * y_max, rel=1e-4)
+    assert r["rotation_deg"] == pytest.approx(0.5, abs=1e-5) and r["ok"] is True
+
+
+def test_a_plane_and_references_written_in_whole_numbers_check(monkeypatch):
+    # a hand-written calibration file: integer rvec, tvec and reference positions
+    refs = {"dictionary": "DICT_4X4_50", "marker_mm": 10,
+            "positions_mm": {str(k): [int(x), int(y), 0] for k, (x, y) in STAND.items()}}
+    cal = Calibration(SIM.camera_matrix, SIM.dist_coeffs, SIM.image_size,
+                      plane=PlanePose([0, 0, 0], [-30, -30, 300], references=refs))
+    exact_references(monkeypatch, cal)
+    r = check_plane(None, cal, DESIGN)
+    assert r["checked"] and r["ok"] and r["shift_mm"] < 1e-5
 
 
 def test_the_check_rms_is_the_reprojection_rms_of_its_solution(monkeypatch):
