@@ -150,6 +150,7 @@ class SerialActuator(Actuator):
                 self.closed_telemetry = self._fresh_telemetry()
         except (DeviceTimeout, DeviceUnavailable, ProtocolError, ActuatorFault) as exc:
             self._problem = f"could not confirm the stop on close: {exc}"
+            log.warning("%s: %s", self.source, self._problem)   # nothing else can tell anyone once closed
         finally:
             self._closed = True
             self._stop_thread.set()
