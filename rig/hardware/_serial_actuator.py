@@ -520,7 +520,7 @@ class SerialActuator(Actuator):
             self.clock.sleep(SYNC_STEP_S)
 
     def _raise_if_broken(self, epoch: int | None) -> None:
-        if self._closed and not self._connected:
+        if self._closed:     # close() in another thread (its own waits come before _closed is set)
             raise DeviceUnavailable(f"actuator {self.source} is closed")
         if epoch is not None and (epoch != self._epoch or not (self._port_ok and self._link_up)
                                   or (self._reset_seen and not self._checking)):
