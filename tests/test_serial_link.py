@@ -255,13 +255,16 @@ def test_unknown_and_malformed_frames_are_counted_and_logged_and_ignored(caplog)
     dev.send(0x99, b"\x01")
     act.poll()
     assert act.stats["bad_payloads"] == 1 and "fake://: frame of unknown type 153 ignored" in messages(caplog)
-    dev.send(Message.TELEMETRY, b"\x01\x02")
+    dev.send(0x98, b"")
     act.poll()
     assert act.stats["bad_payloads"] == 2
+    dev.send(Message.TELEMETRY, b"\x01\x02")
+    act.poll()
+    assert act.stats["bad_payloads"] == 3
     assert ("fake://: bad payload ignored (message 0x82 has 2 payload bytes, expected 18)" in messages(caplog))
     dev.send(Message.EVENT, b"")
     act.poll()
-    assert act.stats["bad_payloads"] == 3 and act.link_problem is None
+    assert act.stats["bad_payloads"] == 4 and act.link_problem is None
 
 
 def test_sequence_gaps_are_counted_and_logged(caplog):
@@ -468,11 +471,17 @@ def test_the_link_is_lost_after_more_than_250_ms_without_a_frame(caplog):
     assert act.stats["link_restores"] == 1 and act.link_problem == "link lost: no valid frame for 250 ms"
     assert act.events() == [HostEvent("link_restored", "valid frames again; re-checking the device", 0.385)]
     assert "fake://: link restored; re-checking the device" in messages(caplog, logging.INFO)
-    assert act.stats["telemetry_unverified"] == 1
+    dev.telemetry()
+    act.poll()
+    assert act.stats["telemetry_unverified"] == 2
     act.status()
     dev.silent = True
     step(act, clock, 0.3)
     assert act.stats["link_losses"] == 2 and act.stats["link_restores"] == 1
+    dev.silent = False
+    dev.telemetry()
+    act.poll()
+    assert act.stats["link_restores"] == 2
 
 
 def test_a_link_loss_while_waiting_for_an_ack_ends_the_wait_before_the_retries_run_out():
@@ -512,10 +521,10 @@ def test_a_port_whose_byte_count_fails_is_no_sign_of_life():
 def test_a_heartbeat_goes_out_exactly_a_heartbeat_period_after_the_last_frame():
     act, port, dev, clock = connected()
     n = len(port.writes)
-    clock.advance(0.0625)
+    clock.advance(0.05)
     act.poll()
     assert len(port.writes) == n
-    clock.advance(0.0375)
+    clock.advance(0.05)
     act.poll()
     assert len(port.writes) == n + 1 and commands(port)[-1] == Command.HEARTBEAT
 
@@ -549,16 +558,17 @@ def test_a_telemetry_clock_going_back_more_than_a_millisecond_is_a_reset_and_sai
     assert act.stats["resets"] == 0
     clock.advance(0.002)
     dev.telemetry(t_ms=997)
+    dev.telemetry(t_ms=998)
     act.poll()
     reason = "firmware reset (device clock went back from 0.999 s to 0.997 s)"
-    assert act.stats["resets"] == 1 and act.stats["telemetry_unverified"] == 1
+    assert act.stats["resets"] == 1 and act.stats["telemetry_unverified"] == 2
     assert act.link_problem == reason + "; motor is off, nothing was accepted across it; re-home before moving"
     assert messages(caplog, logging.WARNING) == [f"fake://: {reason}"]
     assert act.events() == [HostEvent("reset_detected", reason, 0.002)]
     act.status()                                         # re-checked
     dev.reboot()
     act.poll()
-    assert act.stats["resets"] == 2 and act.stats["telemetry_unverified"] == 1
+    assert act.stats["resets"] == 2 and act.stats["telemetry_unverified"] == 2
 
 
 def test_a_boot_event_is_a_reset_and_its_restarted_sequence_is_no_gap():
@@ -882,7 +892,7 @@ class CountingClock(VirtualClock):
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.parametrize("timed, down", [(True, False), (False, True), (True, True)])
+@pytest.mark.parametrize("timed, down", [(True, False), (False, False), (False, True), (True, True)])
 def test_the_reader_thread_pauses_when_there_is_nothing_to_read(timed, down):
     clock = CountingClock()
     port = (FakeTimedPort if timed else FakePort)(clock)
