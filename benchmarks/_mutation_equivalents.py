@@ -174,3 +174,60 @@ EQUIVALENT.update({
     (_C, "x_stroke_velocity__mutmut_51"): ("return np.nan_to_num(v, posinf=0.0, neginf=0.0)",
                                           "nan_to_num's default for nan is 0.0"),
 })
+
+# rig/hardware/_serial_actuator.py
+_S = "rig/hardware/_serial_actuator.py"
+_FLAG = "only ever tested for truth: None is false as False is"
+_EPOCH = ("_epoch is only compared (!=) with a value read from it before; stepping by 2 it still only grows, so "
+          "every bump still changes it")
+_REOPENED = ("a port loss always takes the link down too, and the link only comes up in _handle, which stamps "
+             "_last_rx_s and sets _needs_check itself: the values set at the reopen are never read")
+EQUIVALENT.update({
+    (_S, "xǁSerialActuatorǁ__init____mutmut_32"): ("self._tx_seq = 1",
+        "docs/protocol.md fixes the +1 step only, not the first value; the first frame is HELLO, which clears the "
+        "firmware's duplicate memory"),
+    (_S, "xǁSerialActuatorǁ__init____mutmut_35"): ('self._ack: Ack | None = ""',
+        "read only while a command is pending, and _exchange sets it to None together with _pending"),
+    (_S, "xǁSerialActuatorǁ__init____mutmut_36"): ('self._hello: DeviceHello | None = ""',
+        "read only by _handshake, which sets it to None first"),
+    (_S, "xǁSerialActuatorǁ__init____mutmut_42"): ("self._recent: deque[tuple[int, Telemetry]] = deque(maxlen=17)",
+        "only the newest two frames after the move started are read: 16 or 17 kept gives the same two"),
+    (_S, "xǁSerialActuatorǁ__init____mutmut_53"): ('self._last_reopen_s = float("-INF")',
+        "float() reads infinity case-insensitively: the same -inf"),
+    (_S, "xǁSerialActuatorǁ__init____mutmut_61"): (
+        "self._reset_seen = None              # firmware reset seen: no position accepted until re-checked", _FLAG),
+    (_S, "xǁSerialActuatorǁ__init____mutmut_64"): (
+        "self._epoch = 1                       # bumped by every link loss or reset; waits abort when it moves",
+        "_epoch is only compared (!=) with values read from it: its starting value does not matter"),
+    (_S, "xǁSerialActuatorǁ__init____mutmut_66"): (
+        "self._checking = None                # inside the re-handshake: an unverified device is expected", _FLAG),
+    (_S, "xǁSerialActuatorǁ__init____mutmut_69"): ("self._move_count = None",
+        "read only once a move set _move_target_mm, and set together with it"),
+    (_S, "xǁSerialActuatorǁ__init____mutmut_70"): ("self._move_count = 1",
+        "read only once a move set _move_target_mm, and set together with it"),
+    (_S, "xǁSerialActuatorǁ_handle__mutmut_109"): ("self._count += 2",
+        "_count is only compared (>) with earlier values of itself: steps of 2 order the frames the same"),
+    (_S, "xǁSerialActuatorǁ_handshake__mutmut_40"): ("self._checking = None", _FLAG),
+    (_S, "xǁSerialActuatorǁ_handshake__mutmut_42"): ("self._reset_seen = self._needs_check = None", _FLAG),
+    (_S, "xǁSerialActuatorǁ_port_lost__mutmut_2"): ("self._port_ok = self._link_up = None", _FLAG),
+    (_S, "xǁSerialActuatorǁ_check_link__mutmut_18"): ("self._link_up = None", _FLAG),
+    (_S, "xǁSerialActuatorǁ_check_link__mutmut_27"): ("self._epoch += 2", _EPOCH),
+    (_S, "xǁSerialActuatorǁ_port_lost__mutmut_11"): ("self._epoch += 2", _EPOCH),
+    (_S, "xǁSerialActuatorǁ_on_reset__mutmut_19"): ("self._epoch += 2", _EPOCH),
+    (_S, "xǁSerialActuatorǁ_reopen__mutmut_4"): ("self._last_rx_s = None", _REOPENED),
+    (_S, "xǁSerialActuatorǁ_reopen__mutmut_5"): ("self._needs_check = None", _REOPENED),
+    (_S, "xǁSerialActuatorǁ_reopen__mutmut_6"): ("self._needs_check = False", _REOPENED),
+    (_S, "xǁSerialActuatorǁ_reader__mutmut_4"): ("got = None", "only tested as `not got`: None is false as False is"),
+    (_S, "xǁSerialActuatorǁ_io__mutmut_12"): (
+        "data = self._port.read(max(1, self._port.in_waiting) if (self._threaded) or True else self._port.in_waiting)",
+        "without a reader thread the port's timeout is 0 (set in __init__): read(max(1, n)) returns at once with "
+        "the same bytes as read(n)"),
+    (_S, "xǁSerialActuatorǁ_io__mutmut_20"): ("chunks = [(self.clock.now(), data)] if (data) or True else []",
+        "an empty chunk feeds the decoder nothing and counts 0 bytes; the reader of an untimed port does not pause "
+        "either way (its read blocks for the timeout)"),
+    (_S, "xǁSerialActuatorǁ_bytes_waiting__mutmut_4"): ('return bool(getattr(self._port, "in_waiting", None))',
+        "for a port without in_waiting, bool(None) is bool(0)"),
+    (_S, "xǁSerialActuatorǁmove_to__mutmut_20"): (
+        'return self._latest.position_mm if self._latest is not None else float("NAN")',
+        "float() reads nan case-insensitively: the same nan"),
+})

@@ -99,7 +99,8 @@ class StubFirmware:
     """The far end as the transport sees it: takes the host's bytes as they arrive, sends what the test puts in
     ``outbox`` ((time sent, frame))."""
 
-    def __init__(self):
+    def __init__(self, lookahead=True):
+        self.lookahead = lookahead          # False: one call per step, for everything due (the twin's batches)
         self.outbox: list[tuple[float, bytes]] = []
         self.got: list[tuple[float, bytes]] = []
         self.boots: list[float] = []
@@ -107,6 +108,11 @@ class StubFirmware:
 
     def advance_to(self, t_s, bytes_at, next_s):
         self.steps.append(t_s)
+        if not self.lookahead:
+            data = bytes_at(t_s)
+            if data:
+                self.got.append((t_s, data))
+            return
         while (t := next_s()) is not None and t <= t_s:
             self.got.append((t, bytes_at(t)))
 
@@ -114,9 +120,9 @@ class StubFirmware:
         self.boots.append(t_s)
 
 
-def line(baud=115200.0, delay_s=0.0, seed=0):
+def line(baud=115200.0, delay_s=0.0, seed=0, lookahead=True):
     clock = VirtualClock()
-    fw = StubFirmware()
+    fw = StubFirmware(lookahead)
     return SimTransport(fw, clock, baud=baud, delay_s=delay_s, seed=seed), fw, clock
 
 
@@ -142,19 +148,37 @@ def test_host_bytes_reach_the_device_after_their_time_on_the_wire_plus_the_delay
 
 
 def test_device_frames_reach_the_host_after_their_time_on_the_wire_and_not_before():
-    tp, fw, clock = line(baud=9600.0, delay_s=0.002)
-    byte_s = 10 / 9600
-    fw.outbox += [(0.0, b"\x05" * 8), (0.001, b"\x06" * 4)]
+    tp, fw, clock = line(baud=10240.0, delay_s=1 / 256)   # a byte in 1/1024 s: every time below is exact
+    fw.outbox += [(0.0, b"\x05" * 8), (0.001, b"\x06" * 4), (0.002, b"\x07" * 2)]
     tp.sync()
     assert fw.outbox == [] and tp.read_timed() == []
-    first, second = 8 * byte_s + 0.002, 12 * byte_s + 0.002
-    clock.advance(first - 1e-6)
+    first = 8 / 1024 + 1 / 256                         # 8 bytes on the wire, then the delay
+    clock.advance(first - 1 / 1024)
     assert tp.read_timed() == []
-    clock.advance(1e-6)
-    assert tp.read_timed() == [(pytest.approx(first, abs=1e-12), b"\x05" * 8)]
+    clock.advance(1 / 1024)                            # due exactly now
+    assert tp.read_timed() == [(first, b"\x05" * 8)]
+    clock.advance(4 / 1024)
+    assert tp.read_timed() == [(12 / 1024 + 1 / 256, b"\x06" * 4)]   # queued behind the first on the line
     clock.advance(1.0)
-    assert tp.read(100) == b"\x06" * 4 and tp.bytes_to_host == 12
-    assert second == pytest.approx(12 * byte_s + 0.002)
+    assert tp.read(100) == b"\x07" * 2 and tp.bytes_to_host == 14
+    fw.outbox += [(clock.now(), b"\x01\x00"), (clock.now(), b"\x02\x00")]
+    tp.sync()
+    clock.advance(0.1)
+    assert tp.read(100) == b"\x01\x00\x02\x00"
+
+
+def test_the_default_line_is_115200_baud_without_delay():
+    tp = SimTransport(StubFirmware(), VirtualClock())
+    assert tp.byte_s == 10 / 115200 and tp.delay_s == 0.0
+
+
+def test_bytes_due_together_reach_the_device_as_they_were_written():
+    tp, fw, clock = line(lookahead=False)
+    tp.write(b"\x01\x02")
+    tp.write(b"\x03")
+    clock.advance(0.1)
+    tp.sync()
+    assert fw.got == [(0.1, b"\x01\x02\x03")]
 
 
 def test_a_frame_sent_after_the_line_went_idle_starts_when_it_was_sent():
@@ -208,6 +232,16 @@ def test_truncate_next_keeps_the_first_half_and_the_delimiter():
     assert frames_after(tp, fw, clock, [b"\x09\x00"]) == [b"\x09\x00"]     # never less than one byte
 
 
+@pytest.mark.parametrize("inject", ["drop_next", "corrupt_next", "truncate_next"])
+def test_faults_asked_for_again_add_up_and_one_is_the_default(inject):
+    tp, fw, clock = line()
+    getattr(tp, inject)()
+    getattr(tp, inject)(2)
+    got = frames_after(tp, fw, clock, FRAMES)
+    assert got[-2:] == FRAMES[3:] and (len(got) == 2 if inject == "drop_next" else got[:3] != FRAMES[:3])
+    assert all(g != f for g, f in zip(got[:3], FRAMES[:3])) or inject == "drop_next"
+
+
 def test_faults_queued_together_hit_frames_in_turn():
     tp, fw, clock = line()
     tp.drop_next(1)
@@ -230,12 +264,13 @@ def test_a_silenced_device_sends_nothing_until_the_silence_ends():
 
 def test_lost_host_writes_still_count_as_written():
     tp, fw, clock = line()
+    tp.drop_host_next()
     tp.drop_host_next(2)
-    for k in range(3):
+    for k in range(4):
         assert tp.write(bytes([k + 1]) * 4) == 4
     clock.advance(0.1)
     tp.sync()
-    assert [d for _, d in fw.got] == [b"\x03" * 4] and tp.bytes_to_device == 12
+    assert [d for _, d in fw.got] == [b"\x04" * 4] and tp.bytes_to_device == 16
 
 
 def test_garbage_is_on_the_line_at_once():
@@ -314,10 +349,19 @@ def test_the_led_ahead_of_the_twin_is_the_documented_code_and_dark_before_boot()
     act.connect()
     assert act.device_time(12.5) == 12.5 - act.firmware.t_boot_s
     covered = act.firmware.t_s - act.firmware.t_boot_s
-    for t in (covered + 0.01, covered + 0.3, covered + 2.0):
-        assert act.led_state(t) == bool(level_at(t))
-    assert act.led_state(-0.5) is False and act.led_state(-5.0) is False
-    pin = act.firmware.led_pin
-    t_on = next(t for t, level in pin if level)
-    assert act.led_state(t_on - act.firmware.t_boot_s + 1e-4) is True
+    ahead = [covered + 0.001 + k * 0.047 for k in range(40)]
+    assert [act.led_state(t) for t in ahead] == [bool(level_at(t)) for t in ahead]
     assert math.isclose(act.device_time(act.firmware.t_boot_s), 0.0)
+    fw = act.firmware
+    while len(fw.led_pin) < 6 or fw.led_pin[-1][1] != 1:     # run on until the pin has just gone on
+        clock.advance(0.001)
+        act.poll()
+    boot = fw.t_boot_s
+    pin = fw.led_pin
+    assert pin[0] == (boot, 1)                                 # on at boot: the code's first bit
+    for (t, level), (t_next, _) in zip(pin, pin[1:]):
+        for x in (t - boot + 1e-4, t_next - boot - 1e-4):
+            assert act.led_state(x) is bool(level)
+    assert act.led_state(-0.5) is False                        # before the boot: dark
+    act.transport.reset_firmware()                             # the pin was on: a reset leaves it dark
+    assert act.led_state(-1e-4) is False
