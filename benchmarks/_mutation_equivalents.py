@@ -231,3 +231,20 @@ EQUIVALENT.update({
         'return self._latest.position_mm if self._latest is not None else float("NAN")',
         "float() reads nan case-insensitively: the same nan"),
 })
+
+# rig/sim/_actuator.py
+_A = "rig/sim/_actuator.py"
+_T_S = ("SimActuator's firmware is always the FirmwareTwin it built, which sets t_s in __init__ and boot(): "
+        "getattr's default is never used")
+EQUIVALENT.update({
+    (_A, "xǁSimTransportǁ__init____mutmut_20"): ("self._vanished = None", "only ever tested for truth"),
+    (_A, "xǁSimTransportǁreappear__mutmut_1"): ("self._vanished = None", "only ever tested for truth"),
+    (_A, "xǁSimActuatorǁled_state__mutmut_6"): (
+        'covered = getattr(fw, "t_s", None)     # read before the pin: every edge up to it is recorded', _T_S),
+    (_A, "xǁSimActuatorǁled_state__mutmut_9"): (
+        'covered = getattr(fw, "t_s", )     # read before the pin: every edge up to it is recorded', _T_S),
+    (_A, "xǁSimActuatorǁled_state__mutmut_12"): (
+        'covered = getattr(fw, "t_s", +math.inf)     # read before the pin: every edge up to it is recorded', _T_S),
+    (_A, "xǁSimActuatorǁled_state__mutmut_26"): ("i = bisect.bisect_right(pin, (t, 3)) - 1",
+        "pin levels are 0 or 1: (t, 2) and (t, 3) both sort after every edge at t, the same index"),
+})

@@ -114,7 +114,10 @@ class StubFirmware:
                 self.got.append((t_s, data))
             return
         while (t := next_s()) is not None and t <= t_s:
-            self.got.append((t, bytes_at(t)))
+            data = bytes_at(t)
+            if not data:                    # announced but not handed over: the transport is wrong
+                break
+            self.got.append((t, data))
 
     def boot(self, t_s):
         self.boots.append(t_s)
@@ -302,7 +305,7 @@ def test_a_vanished_port_fails_every_call_loses_what_was_in_flight_and_comes_bac
 def test_a_closed_port_fails_reads_and_writes_until_opened():
     tp, fw, clock = line()
     tp.close()
-    assert not tp.is_open
+    assert tp.is_open is False
     for call in (tp.read_timed, lambda: tp.write(b"\x03")):
         with pytest.raises(serial.SerialException, match="^sim port is closed$"):
             call()
@@ -365,3 +368,31 @@ def test_the_led_ahead_of_the_twin_is_the_documented_code_and_dark_before_boot()
     assert act.led_state(-0.5) is False                        # before the boot: dark
     act.transport.reset_firmware()                             # the pin was on: a reset leaves it dark
     assert act.led_state(-1e-4) is False
+
+
+def test_the_actuator_defaults_to_the_plain_twin_and_passes_the_drivers_options_on():
+    from rig.hardware import MonotonicClock
+    from rig.sim._actuator import SimActuator
+    act = SimActuator(clock=VirtualClock())
+    assert act.source == "sim://" and act.plant is act.firmware.plant
+    act = SimActuator("sim://", clock=MonotonicClock(), threaded=False)   # real time, but no reader thread
+    try:
+        act.connect()
+        assert act._thread is None and act.link_problem is None
+    finally:
+        act.close()
+
+
+def test_where_the_twin_has_run_the_led_is_its_recorded_pin_not_the_code():
+    clock = VirtualClock(start=10.0)
+    act = open_actuator("sim://", clock=clock)
+    act.connect()
+    fw = act.firmware
+    boot, covered = fw.t_boot_s, fw.t_s
+    fw.led_pin = [(boot - 1e-9, 0), (boot + 0.002, 1), (boot + 0.004, 0)]   # a pin that is not the code
+    assert [act.led_state(t) for t in (0.001, 0.003, 0.005)] == [False, True, False]
+    fw.led_pin = [(boot - 1e-9, 1)]                  # an edge that just counts as this boot's
+    t_end = covered - boot
+    assert t_end + boot == covered and act.led_state(t_end) is True          # up to where it has run: the pin
+    fw.led_pin = [(boot - 1e-9, 0)]
+    assert act.led_state(t_end) is False and act.led_state(0.001) is False
