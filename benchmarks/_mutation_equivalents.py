@@ -227,6 +227,10 @@ EQUIVALENT.update({
         "either way (its read blocks for the timeout)"),
     (_S, "xǁSerialActuatorǁ_bytes_waiting__mutmut_4"): ('return bool(getattr(self._port, "in_waiting", None))',
         "for a port without in_waiting, bool(None) is bool(0)"),
+    (_S, "xǁSerialActuatorǁwait_until_settled__mutmut_40"): (
+        "and abs(t.target_mm - target) <= 0.002 for t in fresh[-2:]]",
+        "targets are >= 0.5 mm (the soft limits): the difference of two such doubles is a multiple of 2**-54, "
+        "which the double 0.002 (0x1.0624dd2f1a9fcp-9) is not, so < and <= never differ"),
     (_S, "xǁSerialActuatorǁmove_to__mutmut_20"): (
         'return self._latest.position_mm if self._latest is not None else float("NAN")',
         "float() reads nan case-insensitively: the same nan"),

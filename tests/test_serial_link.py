@@ -350,6 +350,8 @@ def test_move_to_waits_one_and_a_half_times_the_travel_time_plus_two_seconds():
     act, port, dev, clock = connected()                      # the device reports 5 mm and never settles
     with pytest.raises(DeviceTimeout, match=r"^move to 10 mm not settled within 3.5 s "):
         act.move_to(10.0, 5.0)                               # 5 mm at 5 mm/s: 1 s × 1.5 + 2
+    with pytest.raises(DeviceTimeout, match=r"^move to 35 mm not settled within 5 s "):
+        act.move_to(35.0)                                    # at the speed limit, 15 mm/s: 2 s × 1.5 + 2
     dev.reboot()
     act.poll()                                               # a reset: nothing known about the position
     with pytest.raises(DeviceTimeout, match=r"^move to 10 mm not settled within 4.7 s "):
@@ -372,7 +374,7 @@ def test_open_loop_arguments_are_named_when_refused():
 
 def test_an_open_loop_pulse_ends_at_its_end_event_not_at_another_event():
     act, port, dev, clock = connected()
-    dev.event(Event.REACHED)
+    dev.event(Event.REACHED, delay_s=0.05)                  # after the pulse started: not its end
     dev.event(Event.PULSE_DONE, delay_s=0.2)
     event, tel = act.open_loop(80, 200)
     assert event.event == Event.PULSE_DONE
@@ -390,12 +392,18 @@ def test_an_open_loop_pulse_whose_end_never_comes_is_stopped_after_its_duration_
 
 def test_a_link_loss_during_a_pulse_ends_the_wait_at_once():
     act, port, dev, clock = connected()
-    act.open_loop(80, 2000, wait=False)
-    dev.silent = True
+    receive = dev.receive
+
+    def acknowledge_then_fall_silent(frame):
+        receive(frame)
+        if frame.type == Command.OPEN_LOOP:
+            dev.silent = True
+
+    dev.receive = acknowledge_then_fall_silent
     t0 = clock.now()
     with pytest.raises(DeviceUnavailable, match="link lost"):
         act.open_loop(80, 2000)
-    assert clock.now() - t0 < 0.3
+    assert clock.now() - t0 < 0.3                              # not the pulse's 3 s
 
 
 # --- settings ---------------------------------------------------------------------------------------------------------
