@@ -115,6 +115,7 @@ class FakePort:
         self.stalled = False
         self.stuck = False
         self._unstuck = threading.Event()
+        self.in_stuck_read = threading.Event()     # set once a read is blocked by ``stuck``
         self.writes: list[bytes] = []
         self.calls = {"open": 0, "close": 0, "reset_input_buffer": 0, "read": 0}
         self._queue: list[tuple[float, bytes]] = []
@@ -155,6 +156,7 @@ class FakePort:
     def _read_checks(self) -> None:
         self.calls["read"] += 1
         if self.stuck:
+            self.in_stuck_read.set()
             self._unstuck.wait(30.0)
         self._check("read")
         if not self.is_open:

@@ -781,26 +781,49 @@ def in_thread(fn):
     return t, out
 
 
+def capped(fn, cap_s=10.0):
+    """fn() in a daemon thread for at most cap_s of real time: a driver that hangs (its waits are on the virtual
+    clock, which only the test moves) fails the test instead of hanging the run."""
+    t, out = in_thread(fn)
+    t.join(cap_s)
+    if t.is_alive():
+        pytest.fail(f"the driver did not return within {cap_s:g} s")
+    if "error" in out:
+        raise out["error"]
+    return out.get("value")
+
+
+def threaded_connected(**kw):
+    act, port, dev, clock = fake(threaded=True, **kw)
+    capped(act.connect)
+    return act, port, dev, clock
+
+
+def close_quietly(act):
+    t, _ = in_thread(act.close)
+    t.join(10.0)
+
+
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize("timed", [False, True])
 def test_a_threaded_driver_reads_in_its_named_daemon_thread_with_a_blocking_port(timed):
-    act, port, dev, clock = connected(timed=timed, threaded=True)
+    act, port, dev, clock = threaded_connected(timed=timed)
     try:
         assert act._thread.name == "rig-actuator fake://" and act._thread.daemon and act._thread.is_alive()
         assert port.timeout == (None if timed else 0.005)
-        assert act.status().state is State.IDLE
+        assert capped(act.status).state is State.IDLE
         act.poll()
         dev.telemetry()
         passes(port)
         assert len(act.poll()) == 1
     finally:
-        act.close()
+        close_quietly(act)
     assert not act._thread.is_alive()
 
 
 @pytest.mark.timeout(60)
 def test_the_reader_thread_heartbeats_while_the_application_is_alive_and_stops_after_two_silent_seconds():
-    act, port, dev, clock = connected(threaded=True)
+    act, port, dev, clock = threaded_connected()
     try:
         clock.advance(1.5)
         passes(port)
@@ -816,12 +839,12 @@ def test_the_reader_thread_heartbeats_while_the_application_is_alive_and_stops_a
         passes(port)
         assert len(dev.sent(Command.HEARTBEAT)) == n + 2
     finally:
-        act.close()
+        close_quietly(act)
 
 
 @pytest.mark.timeout(60)
 def test_a_threaded_wait_times_out_on_the_clock():
-    act, port, dev, clock = connected(threaded=True)
+    act, port, dev, clock = threaded_connected(period_s=0.02)   # telemetry keeps the link up meanwhile
     try:
         act.ack_timeout_s = 0.05
         dev.mute.add(Command.STOP)
@@ -835,18 +858,18 @@ def test_a_threaded_wait_times_out_on_the_clock():
         assert isinstance(out.get("error"), DeviceTimeout), out
         assert len(dev.sent(Command.STOP)) == 4
     finally:
-        act.close()
+        close_quietly(act)
 
 
 @pytest.mark.timeout(60)
 def test_a_stuck_reader_thread_does_not_hide_a_dead_link_and_close_does_not_wait_for_it_forever():
-    act, port, dev, clock = connected(threaded=True)
+    act, port, dev, clock = threaded_connected()
     try:
         dev.mute.add(Command.STATUS)
         passes(port)
         act.poll()
         port.stuck = True                                # the reader is inside read() and stays there
-        time.sleep(0.05)
+        assert port.in_stuck_read.wait(10.0)
         t, out = in_thread(lambda: act.status(fresh=True))
         time.sleep(0.05)
         clock.advance(0.3)                               # no frame for 300 ms
@@ -865,11 +888,11 @@ def test_a_stuck_reader_thread_does_not_hide_a_dead_link_and_close_does_not_wait
 
 @pytest.mark.timeout(60)
 def test_a_wait_in_another_thread_ends_when_the_driver_is_closed():
-    act, port, dev, clock = connected(threaded=True, state=State.MOVING)
+    act, port, dev, clock = threaded_connected(state=State.MOVING)
     act.start_move(10.0, 5.0)                            # the device reports 5 mm, moving: never settles
     t, out = in_thread(lambda: act.wait_until_settled(timeout_s=5.0))
     time.sleep(0.05)
-    act.close()
+    capped(act.close)
     t.join(10.0)
     assert not t.is_alive() and str(out.get("error")) == "actuator fake:// is closed", out
     assert isinstance(out["error"], DeviceUnavailable)
@@ -877,7 +900,7 @@ def test_a_wait_in_another_thread_ends_when_the_driver_is_closed():
 
 @pytest.mark.timeout(60)
 def test_a_reader_thread_that_meets_an_unexpected_error_reports_the_port_lost_and_lives_on():
-    act, port, dev, clock = connected(threaded=True)
+    act, port, dev, clock = threaded_connected()
     try:
         port.fail["read"] = ValueError("driver bug")
         passes(port, 1)
@@ -886,7 +909,7 @@ def test_a_reader_thread_that_meets_an_unexpected_error_reports_the_port_lost_an
             time.sleep(0.001)
         assert act.link_problem == "port went away (driver bug)" and act._thread.is_alive()
     finally:
-        act.close()
+        close_quietly(act)
 
 
 class CountingClock(VirtualClock):
@@ -905,7 +928,7 @@ def test_the_reader_thread_pauses_when_there_is_nothing_to_read(timed, down):
     clock = CountingClock()
     port = (FakeTimedPort if timed else FakePort)(clock)
     act = SerialActuator(port, "fake://", clock=clock, threaded=True)
-    act.connect()
+    capped(act.connect)
     try:
         if down:
             port.fail["read"] = OSError("unplugged")
@@ -919,4 +942,4 @@ def test_the_reader_thread_pauses_when_there_is_nothing_to_read(timed, down):
         # thousands of times in 0.2 s even on a loaded machine
         assert n1 - n0 <= 8 * ((t1 - t0) / 0.001 + 1)
     finally:
-        act.close()
+        close_quietly(act)
