@@ -943,3 +943,30 @@ def test_the_reader_thread_pauses_when_there_is_nothing_to_read(timed, down):
         assert n1 - n0 <= 8 * ((t1 - t0) / 0.001 + 1)
     finally:
         close_quietly(act)
+
+
+# --- what the twin's tests also cover, here on the exact wire ------------------------------------------------------
+
+def test_telemetry_is_handed_out_once_stamped_with_its_arrival_and_gaps_add_up():
+    act, port, dev, clock = connected()
+    act.poll()
+    clock.advance(0.25)
+    dev.position_um = 6500
+    dev.telemetry()
+    dev.seq = (dev.seq + 3) & 0xFF
+    dev.telemetry()
+    dev.seq = (dev.seq + 2) & 0xFF
+    dev.telemetry()
+    got = act.poll()
+    assert [(t.t_host_s, t.position_mm) for t in got] == [(0.25, 6.5)] * 3 and act.poll() == []
+    assert act.stats["seq_gaps"] == 5
+
+
+def test_ping_is_the_round_trip_on_the_clock_and_clear_fault_sends_its_command():
+    act, port, dev, clock = connected()
+    clock.advance(1.0)
+    act.poll()
+    dev.reply_s = 0.0375
+    assert act.ping() == pytest.approx(0.0375, abs=0.0011)        # the ACK is read within a 1 ms step
+    act.clear_fault()
+    assert dev.got[-1][0] == Command.CLEAR_FAULT
