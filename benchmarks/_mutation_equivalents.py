@@ -205,6 +205,15 @@ EQUIVALENT.update({
         "read only once a move set _move_target_mm, and set together with it"),
     (_S, "xǁSerialActuatorǁ__init____mutmut_70"): ("self._move_count = 1",
         "read only once a move set _move_target_mm, and set together with it"),
+    (_S, "xǁSerialActuatorǁ__init____mutmut_39"): (
+        "self._count = 1                       # accepted telemetry frames so far",
+        "_count is only compared (>) with earlier values of itself: its starting value does not matter"),
+    (_S, "xǁSerialActuatorǁ__init____mutmut_55"): ("self._connected = self._closed = None", _FLAG),
+    (_S, "xǁSerialActuatorǁ__init____mutmut_59"): (
+        "self._needs_check = None             # link came back: re-handshake before trusting anything", _FLAG),
+    (_S, "xǁSerialActuatorǁ__init____mutmut_65"): ('self._problem: str | None = ""',
+        "the starting _problem is never read: every state that reports it (link or port down, reset, closed) sets "
+        "it first, and link_problem reads it only in such a state"),
     (_S, "xǁSerialActuatorǁ_handle__mutmut_109"): ("self._count += 2",
         "_count is only compared (>) with earlier values of itself: steps of 2 order the frames the same"),
     (_S, "xǁSerialActuatorǁ_handshake__mutmut_40"): ("self._checking = None", _FLAG),

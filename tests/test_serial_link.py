@@ -970,3 +970,15 @@ def test_ping_is_the_round_trip_on_the_clock_and_clear_fault_sends_its_command()
     assert act.ping() == pytest.approx(0.0375, abs=0.0011)        # the ACK is read within a 1 ms step
     act.clear_fault()
     assert dev.got[-1][0] == Command.CLEAR_FAULT
+
+
+@pytest.mark.timeout(60)
+def test_on_the_real_clock_the_driver_reads_in_its_own_thread_by_default():
+    from rig.hardware import MonotonicClock
+    clock = MonotonicClock()
+    act = SerialActuator(FakePort(clock), "fake://", clock=clock)
+    try:
+        capped(act.connect)
+        assert act._thread is not None and act._thread.is_alive()
+    finally:
+        close_quietly(act)
