@@ -252,6 +252,10 @@ _T_S = ("SimActuator's firmware is always the FirmwareTwin it built, which sets 
 EQUIVALENT.update({
     (_A, "xǁSimTransportǁ__init____mutmut_20"): ("self._vanished = None", "only ever tested for truth"),
     (_A, "xǁSimTransportǁreappear__mutmut_1"): ("self._vanished = None", "only ever tested for truth"),
+    (_A, "xǁSimTransportǁ__init____mutmut_25"): ('self._silent_until_s = float("-INF")',
+        "float() reads infinity case-insensitively: the same -inf"),
+    (_A, "xǁSimTransportǁread__mutmut_1"): ("def read(self, size: int = 2) -> bytes:",
+        "read() returns every chunk that has arrived whatever its size argument: the default is never used"),
     (_A, "xǁSimActuatorǁled_state__mutmut_6"): (
         'covered = getattr(fw, "t_s", None)     # read before the pin: every edge up to it is recorded', _T_S),
     (_A, "xǁSimActuatorǁled_state__mutmut_9"): (

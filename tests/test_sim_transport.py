@@ -200,7 +200,7 @@ def frames_after(tp, fw, clock, frames):
     return [d for _, d in tp.read_timed()]
 
 
-FRAMES = [bytes([k]) * 12 + b"\x00" for k in range(1, 6)]
+FRAMES = [bytes([0xF0 | k]) * 12 + b"\x00" for k in range(1, 6)]   # bytes of many bits: only an XOR flips one
 
 
 def test_drop_next_loses_exactly_that_many_frames():
@@ -357,7 +357,7 @@ def test_the_led_ahead_of_the_twin_is_the_documented_code_and_dark_before_boot()
     assert math.isclose(act.device_time(act.firmware.t_boot_s), 0.0)
     fw = act.firmware
     while len(fw.led_pin) < 6 or fw.led_pin[-1][1] != 1:     # run on until the pin has just gone on
-        clock.advance(0.001)
+        clock.advance(1 / 1024)                                # binary steps: the pin's times stay in order
         act.poll()
     boot = fw.t_boot_s
     pin = fw.led_pin
@@ -366,8 +366,10 @@ def test_the_led_ahead_of_the_twin_is_the_documented_code_and_dark_before_boot()
         for x in (t - boot + 1e-4, t_next - boot - 1e-4):
             assert act.led_state(x) is bool(level)
     assert act.led_state(-0.5) is False                        # before the boot: dark
+    t_on = pin[-1][0]
+    clock.advance(1 / 2048)
     act.transport.reset_firmware()                             # the pin was on: a reset leaves it dark
-    assert act.led_state(-1e-4) is False
+    assert act.led_state(t_on + 1e-4 - fw.t_boot_s) is False   # after that edge, before the new boot
 
 
 def test_the_actuator_defaults_to_the_plain_twin_and_passes_the_drivers_options_on():
