@@ -285,3 +285,94 @@ EQUIVALENT.update({
     (_P, 'x_check_plane__mutmut_176'): ('true = {n: np.asarray(pose[n], None) for n in names}', _POSE_FLOAT),
     (_P, 'x_check_plane__mutmut_178'): ('true = {n: np.asarray(pose[n], ) for n in names}', _POSE_FLOAT),
 })
+
+# rig/hardware/_serial_actuator.py
+_S = "rig/hardware/_serial_actuator.py"
+_FLAG = "only ever tested for truth: None is false as False is"
+_EPOCH = ("_epoch is only compared (!=) with a value read from it before; stepping by 2 it still only grows, so "
+          "every bump still changes it")
+_REOPENED = ("a port loss always takes the link down too, and the link only comes up in _handle, which stamps "
+             "_last_rx_s and sets _needs_check itself: the values set at the reopen are never read")
+EQUIVALENT.update({
+    (_S, "xǁSerialActuatorǁ__init____mutmut_32"): ("self._tx_seq = 1",
+        "docs/protocol.md fixes the +1 step only, not the first value; the first frame is HELLO, which clears the "
+        "firmware's duplicate memory"),
+    (_S, "xǁSerialActuatorǁ__init____mutmut_35"): ('self._ack: Ack | None = ""',
+        "read only while a command is pending, and _exchange sets it to None together with _pending"),
+    (_S, "xǁSerialActuatorǁ__init____mutmut_36"): ('self._hello: DeviceHello | None = ""',
+        "read only by _handshake, which sets it to None first"),
+    (_S, "xǁSerialActuatorǁ__init____mutmut_42"): ("self._recent: deque[tuple[int, Telemetry]] = deque(maxlen=17)",
+        "only the newest two frames after the move started are read: 16 or 17 kept gives the same two"),
+    (_S, "xǁSerialActuatorǁ__init____mutmut_53"): ('self._last_reopen_s = float("-INF")',
+        "float() reads infinity case-insensitively: the same -inf"),
+    (_S, "xǁSerialActuatorǁ__init____mutmut_61"): (
+        "self._reset_seen = None              # firmware reset seen: no position accepted until re-checked", _FLAG),
+    (_S, "xǁSerialActuatorǁ__init____mutmut_64"): (
+        "self._epoch = 1                       # bumped by every link loss or reset; waits abort when it moves",
+        "_epoch is only compared (!=) with values read from it: its starting value does not matter"),
+    (_S, "xǁSerialActuatorǁ__init____mutmut_66"): (
+        "self._checking = None                # inside the re-handshake: an unverified device is expected", _FLAG),
+    (_S, "xǁSerialActuatorǁ__init____mutmut_69"): ("self._move_count = None",
+        "read only once a move set _move_target_mm, and set together with it"),
+    (_S, "xǁSerialActuatorǁ__init____mutmut_70"): ("self._move_count = 1",
+        "read only once a move set _move_target_mm, and set together with it"),
+    (_S, "xǁSerialActuatorǁ__init____mutmut_39"): (
+        "self._count = 1                       # accepted telemetry frames so far",
+        "_count is only compared (>) with earlier values of itself: its starting value does not matter"),
+    (_S, "xǁSerialActuatorǁ__init____mutmut_55"): ("self._connected = self._closed = None", _FLAG),
+    (_S, "xǁSerialActuatorǁ__init____mutmut_59"): (
+        "self._needs_check = None             # link came back: re-handshake before trusting anything", _FLAG),
+    (_S, "xǁSerialActuatorǁ__init____mutmut_65"): ('self._problem: str | None = ""',
+        "the starting _problem is never read: every state that reports it (link or port down, reset, closed) sets "
+        "it first, and link_problem reads it only in such a state"),
+    (_S, "xǁSerialActuatorǁ_handle__mutmut_109"): ("self._count += 2",
+        "_count is only compared (>) with earlier values of itself: steps of 2 order the frames the same"),
+    (_S, "xǁSerialActuatorǁ_handshake__mutmut_40"): ("self._checking = None", _FLAG),
+    (_S, "xǁSerialActuatorǁ_handshake__mutmut_42"): ("self._reset_seen = self._needs_check = None", _FLAG),
+    (_S, "xǁSerialActuatorǁ_port_lost__mutmut_2"): ("self._port_ok = self._link_up = None", _FLAG),
+    (_S, "xǁSerialActuatorǁ_check_link__mutmut_18"): ("self._link_up = None", _FLAG),
+    (_S, "xǁSerialActuatorǁ_check_link__mutmut_27"): ("self._epoch += 2", _EPOCH),
+    (_S, "xǁSerialActuatorǁ_port_lost__mutmut_11"): ("self._epoch += 2", _EPOCH),
+    (_S, "xǁSerialActuatorǁ_on_reset__mutmut_19"): ("self._epoch += 2", _EPOCH),
+    (_S, "xǁSerialActuatorǁ_reopen__mutmut_4"): ("self._last_rx_s = None", _REOPENED),
+    (_S, "xǁSerialActuatorǁ_reopen__mutmut_5"): ("self._needs_check = None", _REOPENED),
+    (_S, "xǁSerialActuatorǁ_reopen__mutmut_6"): ("self._needs_check = False", _REOPENED),
+    (_S, "xǁSerialActuatorǁ_reader__mutmut_4"): ("got = None", "only tested as `not got`: None is false as False is"),
+    (_S, "xǁSerialActuatorǁ_io__mutmut_12"): (
+        "data = self._port.read(max(1, self._port.in_waiting) if (self._threaded) or True else self._port.in_waiting)",
+        "without a reader thread the port's timeout is 0 (set in __init__): read(max(1, n)) returns at once with "
+        "the same bytes as read(n)"),
+    (_S, "xǁSerialActuatorǁ_io__mutmut_20"): ("chunks = [(self.clock.now(), data)] if (data) or True else []",
+        "an empty chunk feeds the decoder nothing and counts 0 bytes; the reader of an untimed port does not pause "
+        "either way (its read blocks for the timeout)"),
+    (_S, "xǁSerialActuatorǁ_bytes_waiting__mutmut_4"): ('return bool(getattr(self._port, "in_waiting", None))',
+        "for a port without in_waiting, bool(None) is bool(0)"),
+    (_S, "xǁSerialActuatorǁwait_until_settled__mutmut_40"): (
+        "and abs(t.target_mm - target) <= 0.002 for t in fresh[-2:]]",
+        "targets are >= 0.5 mm (the soft limits): the difference of two such doubles is a multiple of 2**-54, "
+        "which the double 0.002 (0x1.0624dd2f1a9fcp-9) is not, so < and <= never differ"),
+    (_S, "xǁSerialActuatorǁmove_to__mutmut_20"): (
+        'return self._latest.position_mm if self._latest is not None else float("NAN")',
+        "float() reads nan case-insensitively: the same nan"),
+})
+
+# rig/sim/_actuator.py
+_A = "rig/sim/_actuator.py"
+_T_S = ("SimActuator's firmware is always the FirmwareTwin it built, which sets t_s in __init__ and boot(): "
+        "getattr's default is never used")
+EQUIVALENT.update({
+    (_A, "xǁSimTransportǁ__init____mutmut_20"): ("self._vanished = None", "only ever tested for truth"),
+    (_A, "xǁSimTransportǁreappear__mutmut_1"): ("self._vanished = None", "only ever tested for truth"),
+    (_A, "xǁSimTransportǁ__init____mutmut_25"): ('self._silent_until_s = float("-INF")',
+        "float() reads infinity case-insensitively: the same -inf"),
+    (_A, "xǁSimTransportǁread__mutmut_1"): ("def read(self, size: int = 2) -> bytes:",
+        "read() returns every chunk that has arrived whatever its size argument: the default is never used"),
+    (_A, "xǁSimActuatorǁled_state__mutmut_6"): (
+        'covered = getattr(fw, "t_s", None)     # read before the pin: every edge up to it is recorded', _T_S),
+    (_A, "xǁSimActuatorǁled_state__mutmut_9"): (
+        'covered = getattr(fw, "t_s", )     # read before the pin: every edge up to it is recorded', _T_S),
+    (_A, "xǁSimActuatorǁled_state__mutmut_12"): (
+        'covered = getattr(fw, "t_s", +math.inf)     # read before the pin: every edge up to it is recorded', _T_S),
+    (_A, "xǁSimActuatorǁled_state__mutmut_26"): ("i = bisect.bisect_right(pin, (t, 3)) - 1",
+        "pin levels are 0 or 1: (t, 2) and (t, 3) both sort after every edge at t, the same index"),
+})
