@@ -271,3 +271,38 @@ def test_truth_of_theta1_alone_is_a_sim_run():
     df["stroke_mm"], df["truth_stroke_mm"] = [1.0, 2.0], np.nan
     t = truth_errors(df)
     assert t is not None and t["theta1"]["frames"] == 2 and t["theta1"]["max_abs_error_deg"] == 0.5
+
+
+def test_the_model_pose_of_the_last_frame_is_kept_and_only_for_the_same_design_and_angle():
+    from rig.run._compare import model_pose
+    first = model_pose(DESIGN, 21.0)
+    assert model_pose(DESIGN, 21.0) is first                   # the frame's second question: the kept pose
+    assert math.degrees(float(first.theta2)) == pytest.approx(independent_pose_deg(21.0)[0], abs=1e-7)
+    other = DESIGN.with_variables([getattr(DESIGN, k) + (1.0 if k == "phi2" else 0.0)
+                                   for k in ("d1", "d2", "d3", "d4", "phi1", "phi2", "phi3", "phi4")])
+    moved = model_pose(other, 21.0)                            # same angle, another design: solved again
+    assert moved is not first and math.degrees(float(moved.theta2)) == pytest.approx(
+        math.degrees(float(first.theta2)) + 1.0, abs=1e-7)
+    assert math.degrees(float(model_pose(DESIGN, 22.0).theta2)) == pytest.approx(independent_pose_deg(22.0)[0],
+                                                                                 abs=1e-7)
+
+
+def test_a_model_whose_second_loop_alone_cannot_close_is_flagged():
+    long_d3 = DESIGN.with_variables([getattr(DESIGN, k) + (6.0 if k == "d3" else 0.0)
+                                     for k in ("d1", "d2", "d3", "d4", "phi1", "phi2", "phi3", "phi4")])
+    _, th2, th3, flags = model_angles_deg(long_d3, CRANK, None, 20.0)    # loop 1 closes, loop 2 does not
+    assert math.isfinite(th2) and math.isnan(th3) and flags == ["model_unassemblable"]
+
+
+def test_the_run_summarys_default_floor_is_ten_degrees():
+    frames = pd.DataFrame({"theta1_deg": [10.0, 20.0], "theta2_deg": [12.1, 20.0], "theta2_model_deg": [10.5, 20.0],
+                           "theta3_deg": [30.0, 30.0], "theta3_model_deg": [30.0, 30.0]})
+    assert run_summary(frames)["theta2_max_error_percent"] == pytest.approx(100 * 1.6 / 10.5)
+
+
+def test_the_run_summary_takes_missing_angles_of_an_object_column_as_nan():
+    obj = pd.Series([10.0, None, 30.0], dtype=object)
+    frames = pd.DataFrame({"theta1_deg": obj, "theta2_deg": obj, "theta2_model_deg": obj.copy(),
+                           "theta3_deg": obj, "theta3_model_deg": pd.Series([10.0, 20.0, None], dtype=object)})
+    s = run_summary(frames)
+    assert s["valid_frames"] == 2 and s["theta2_max_abs_error_deg"] == 0.0 and s["theta3_rms_error_deg"] == 0.0
