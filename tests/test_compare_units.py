@@ -217,6 +217,7 @@ def test_the_run_summary_of_a_frame_table():
     assert s["theta2_max_error_percent_extend"] == pytest.approx(10.0)
     assert s["theta2_max_error_percent_retract"] is None               # its one model angle is below the floor
     assert run_summary(frames, min_model_deg=1.0)["theta2_max_error_percent"] == pytest.approx(25.0)
+    assert run_summary(frames, min_model_deg=1.0)["theta2_max_error_percent_retract"] == pytest.approx(25.0)
     no_phase = run_summary(frames.drop(columns=["phase"]))
     assert not any(k.endswith(("_extend", "_retract")) for k in no_phase)
     nan = frames.assign(theta3_deg=np.nan)
@@ -306,3 +307,13 @@ def test_the_run_summary_takes_missing_angles_of_an_object_column_as_nan():
                            "theta3_deg": obj, "theta3_model_deg": pd.Series([10.0, 20.0, None], dtype=object)})
     s = run_summary(frames)
     assert s["valid_frames"] == 2 and s["theta2_max_abs_error_deg"] == 0.0 and s["theta3_rms_error_deg"] == 0.0
+
+
+def test_a_missing_phase_in_a_string_column_is_in_no_phase():
+    frames = pd.DataFrame({"theta1_deg": [10.0, 20.0, 30.0], "theta2_deg": [11.0, 22.0, 36.0],
+                           "theta2_model_deg": [10.0, 20.0, 30.0], "theta3_deg": [20.0, 20.0, 20.0],
+                           "theta3_model_deg": [20.0, 20.0, 20.0],
+                           "phase": pd.Series(["extend", None, "retract"], dtype="string")})
+    s = run_summary(frames)
+    assert s["theta2_max_error_percent_extend"] == pytest.approx(10.0)
+    assert s["theta2_max_error_percent_retract"] == pytest.approx(20.0) and s["theta2_max_error_percent"] == 20.0

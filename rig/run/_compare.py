@@ -68,6 +68,6 @@ def run_summary(frames, min_model_deg: float = 10.0) -> dict:
         out[f"theta{j}_rms_error_deg"] = float(np.sqrt(np.mean(err[ok] ** 2))) if ok.any() else None
         if "phase" in frames:
             for phase in ("extend", "retract"):
-                sel = (frames["phase"] == phase).to_numpy(bool)
+                sel = (frames["phase"] == phase).fillna(False).to_numpy(bool)   # a "string" column's <NA>: no phase
                 out[f"theta{j}_max_error_percent_{phase}"] = max_percent_error(meas[sel], model[sel], min_model_deg)
     return out
