@@ -310,10 +310,11 @@ def test_the_run_summary_takes_missing_angles_of_an_object_column_as_nan():
 
 
 def test_a_missing_phase_in_a_string_column_is_in_no_phase():
-    frames = pd.DataFrame({"theta1_deg": [10.0, 20.0, 30.0], "theta2_deg": [11.0, 22.0, 36.0],
+    frames = pd.DataFrame({"theta1_deg": [10.0, 20.0, 30.0], "theta2_deg": [11.0, 25.0, 36.0],
                            "theta2_model_deg": [10.0, 20.0, 30.0], "theta3_deg": [20.0, 20.0, 20.0],
                            "theta3_model_deg": [20.0, 20.0, 20.0],
                            "phase": pd.Series(["extend", None, "retract"], dtype="string")})
     s = run_summary(frames)
     assert s["theta2_max_error_percent_extend"] == pytest.approx(10.0)
-    assert s["theta2_max_error_percent_retract"] == pytest.approx(20.0) and s["theta2_max_error_percent"] == 20.0
+    assert s["theta2_max_error_percent_retract"] == pytest.approx(20.0)
+    assert s["theta2_max_error_percent"] == pytest.approx(25.0)          # the frame without a phase still counts
