@@ -174,3 +174,38 @@ EQUIVALENT.update({
     (_C, "x_stroke_velocity__mutmut_51"): ("return np.nan_to_num(v, posinf=0.0, neginf=0.0)",
                                           "nan_to_num's default for nan is 0.0"),
 })
+
+# rig/run/_compare.py
+_RC = "rig/run/_compare.py"
+EQUIVALENT.update({
+    (_RC, "x_model_pose__mutmut_10"): ("pose = forward(design, math.radians(theta1_deg), check=None)",
+                                       "forward only tests `if check:`; None is falsy like False"),
+    (_RC, "x_run_summary__mutmut_67"): ('sel = (frames["phase"] == phase).fillna(False).to_numpy(None)   '
+                                        '# a "string" column\'s <NA>: no phase',
+                                        "after fillna(False) the mask holds no <NA>: to_numpy(None) gives the same "
+                                        "numpy bool array (object or 'string' phase column alike)"),
+})
+
+# rig/analysis/_identify.py
+_ID = "rig/analysis/_identify.py"
+_PARTITION = ("the pose-group labels only partition the frames: {}, one label per (θ1 bin, direction) as before, "
+              "so the same groups")
+EQUIVALENT.update({
+    (_ID, "x_identify__mutmut_89"): ("prior_centre = np.where(has_prior, p0, 1.0)",
+                                     "prior_centre is read only through [has_prior], which drops the play widths' "
+                                     "entries this value fills"),
+    (_ID, "x_identify__mutmut_119"): ("if r.size >= MAX_FIT_FRAMES:   # evenly subsampled: the CI honestly reflects "
+                                      "the frames actually used",
+                                      "at exactly MAX_FIT_FRAMES frames linspace(0, n - 1, n).astype(int) is every "
+                                      "frame in order: the same frames"),
+    (_ID, "x_identify__mutmut_156"): ('sgn = df["direction"].to_numpy().astype(None)[r]',
+                                      "astype(None) is float64, as astype(float)"),
+    (_ID, "x_identify__mutmut_179"): ("edges = np.linspace(np.nanmin(th1m), np.nanmax(th1m), POSE_BINS + 1) if r.size "
+                                      "else np.zeros(3)",
+                                      "these edges are used only when no frame is left: np.digitize of an empty array "
+                                      "is empty whatever the edges"),
+    (_ID, "x_identify__mutmut_181"): ("pose_groups = np.digitize(th1m, edges[1:-1]) * 2 - (sgn > 0)",
+                                      _PARTITION.format("2·bin − (s > 0)")),
+    (_ID, "x_identify__mutmut_190"): ("pose_groups = np.digitize(th1m, edges[1:-1]) * 3 + (sgn > 0)",
+                                      _PARTITION.format("3·bin + (s > 0)")),
+})

@@ -232,7 +232,7 @@ MODULES: dict[str, tuple[str, ...]] = {
                             "tests/test_data_crash_safety.py"),
     "rig/analysis/_backlash.py": ("tests/test_analysis_backlash.py", "tests/test_analysis_core.py",
                                   "tests/test_analysis_backlash_ci.py"),
-    "rig/analysis/_identify.py": ("tests/test_analysis_core.py",),
+    "rig/analysis/_identify.py": ("tests/test_analysis_identify.py", "tests/test_analysis_core.py"),
 }
 
 #: Surviving mutmut mutants judged equivalent (no observable behaviour differs): (module, mutant) → (mutated line,

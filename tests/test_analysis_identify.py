@@ -268,6 +268,33 @@ def test_the_inflation_is_that_of_the_whitened_residuals_over_time_and_pose_grou
     assert pose.variables["phi2"]["std"] > 1.5 * ident.variables["phi2"]["std"]
 
 
+def test_frames_with_uncorrelated_errors_are_not_inflated_and_fit_as_they_are(linear):
+    """The plant without noise, then an error of alternating sign frame to frame (and no pose pattern): the Bartlett
+    sum and the design effect are below 1, the inflation exactly 1, and the fit the closed form without it."""
+    _, nominal, crank, engaged, r, *_ = linear
+    exact, *_ = prepared(seed=4, deviations={"phi2": 1.0}, crank_deviations={}, backlash_deg={1: 0.0, 2: 1.2, 3: 0.0},
+                         noise_deg=0.0, stroke_noise_mm=0.0)
+    alternating = np.where(np.arange(len(exact)) % 2 == 0, 1.0, -1.0)
+    rng = np.random.default_rng(3)
+    for j in (1, 2, 3):
+        exact[f"theta{j}_deg"] += alternating * 0.05 * (1 + 0.2 * rng.random(len(exact)))
+    ident = identify(exact, nominal, crank, engaged, fit=("phi2", "b2_deg"))
+    assert ident.frames_used["variance_inflation"] == 1.0
+    cov, _ = whitening(ident)
+    # the nominal predictors at these measured angles, by the tests' solver
+    th1, th2, th3 = (exact[f"theta{j}_deg"].to_numpy()[r] for j in (1, 2, 3))
+    pred2 = np.degrees(plant_theta2(nominal, np.radians(th1)))
+    pred3 = np.degrees(plant_theta3(nominal, np.radians(th1), np.radians(th2)))
+    pred1 = np.degrees(theta1_from_stroke(crank, exact["stroke_mm"].to_numpy()[r]))
+    fresh = np.column_stack([th1 - pred1, th2 - pred2, th3 - pred3])
+    sgn = exact["direction"].to_numpy()[r].astype(float)
+    q, qcov = gls(fresh, sgn, cov, 1.0, TOLERANCES["phi2"])
+    std = np.sqrt(np.diag(qcov))
+    assert ident.variables["phi2"]["std"] == pytest.approx(std[0], rel=0.01)
+    assert ident.variables["b2_deg"]["std"] == pytest.approx(std[1], rel=0.01)
+    assert ident.variables["phi2"]["deviation"] == pytest.approx(q[0], abs=0.1 * std[0])
+
+
 def test_backlash_start_values_are_held_when_the_widths_are_not_fitted(linear):
     df, nominal, crank, engaged, r, base, _ = linear
     held = identify(df, nominal, crank, engaged, {2: 1.2}, fit=("phi2",))
@@ -302,17 +329,15 @@ MIN_COVERAGE = 0.85
 
 
 @pytest.fixture(scope="module")
-def full_fits():
-    out = []
-    for seed in COVERAGE_SEEDS:
-        df, nominal, crank, truth, engaged = prepared(seed)
-        out.append((df, nominal, crank, truth, engaged, identify(df, nominal, crank, engaged)))
-    return out
+def plants():
+    """The plants only: a test calls identify itself (mutmut links a test to the code its own body reaches)."""
+    return [prepared(seed) for seed in COVERAGE_SEEDS]
 
 
-def test_the_full_fit_covers_the_truth_with_its_95_percent_intervals(full_fits):
+def test_the_full_fit_covers_the_truth_with_its_95_percent_intervals(plants):
     inside = total = 0
-    for *_, truth, _, ident in full_fits:
+    for df, nominal, crank, truth, engaged in plants:
+        ident = identify(df, nominal, crank, engaged)
         assert ident.success and ident.frames_used["variance_inflation"] >= 1.0
         for name, v in ident.variables.items():
             t = true_values(truth)[name]
@@ -322,8 +347,9 @@ def test_the_full_fit_covers_the_truth_with_its_95_percent_intervals(full_fits):
     assert total == 17 * len(COVERAGE_SEEDS) and inside / total >= MIN_COVERAGE, (inside, total)
 
 
-def test_the_full_fit_reports_what_the_data_determine(full_fits):
-    df, nominal, crank, truth, engaged, ident = full_fits[0]
+def test_the_full_fit_reports_what_the_data_determine(plants):
+    df, nominal, crank, truth, engaged = plants[0]
+    ident = identify(df, nominal, crank, engaged)
     v = ident.variables
     # lc is held by its prior (docs/analysis.md); the loops' offsets and angles and u0 are pinned by the data
     assert not v["lc_mm"]["identified"] and v["lc_mm"]["data_share"] < IDENTIFIED_SHARE
@@ -352,10 +378,14 @@ def test_the_full_fit_reports_what_the_data_determine(full_fits):
     assert np.allclose(np.diag(corr), 1.0, atol=1e-3) and np.allclose(corr, corr.T)
 
 
-def test_the_json_form_lists_identified_and_held_variables(full_fits):
-    ident = full_fits[0][-1]
+def test_the_json_form_lists_identified_and_held_variables(plants):
+    df, nominal, crank, _, engaged = plants[0]
+    ident = identify(df, nominal, crank, engaged)
     j = ident.to_json()
-    assert j["success"] is True and j["message"] == ident.message and "1.96 sigma" in j["method"]
+    assert j["success"] is True and j["message"] == ident.message
+    # the method in words, as a reader of the JSON sees it (the module's docstring says the same at length)
+    assert j["method"] == ("regularised least squares toward nominal (prior sigma = tolerance); 95% CI = 1.96 sigma "
+                           "from (J^T J)^-1 of whitened residuals + prior at the optimum")
     assert j["identified"] == [k for k, v in ident.variables.items() if v["identified"]]
     assert j["held_by_prior"] == [k for k, v in ident.variables.items() if not v["identified"]] and j["held_by_prior"]
     assert j["variables"] is ident.variables and j["residual_sigma_deg"] == ident.sigma_deg
@@ -364,8 +394,8 @@ def test_the_json_form_lists_identified_and_held_variables(full_fits):
     assert j["design"] == ident.design.to_json() and j["actuator_geometry"] == ident.slider_crank.to_json()
 
 
-def test_without_a_latency_the_correlations_are_not_reported(full_fits):
-    df, nominal, crank, _, engaged, _ = full_fits[1]
+def test_without_a_latency_the_correlations_are_not_reported(plants):
+    df, nominal, crank, _, engaged = plants[1]
     ident = identify(df, nominal, crank, engaged, fit=("u0_mm", "b1_deg", "phi2"))
     assert ident.correlations == {} and list(ident.variables) == ["u0_mm", "b1_deg", "phi2"]
     no_velocity = identify(df.drop(columns=["stroke_velocity_mm_s"]), nominal, crank, engaged,
@@ -383,8 +413,8 @@ def test_an_unknown_variable_is_a_config_error_naming_it():
         identify(df, nominal, crank, engaged, fit=("phi2", "zz", "nope"))
 
 
-def test_without_a_stroke_only_the_linkage_and_its_plays_are_fitted(full_fits):
-    df, nominal, crank, truth, engaged, _ = full_fits[2]
+def test_without_a_stroke_only_the_linkage_and_its_plays_are_fitted(plants):
+    df, nominal, crank, truth, engaged = plants[2]
     for stroke in (np.nan, np.r_[1.0, 2.0, np.full(len(df) - 2, np.nan)]):       # none, or fewer than 3 readings
         ident = identify(df.assign(stroke_mm=stroke), nominal, crank, engaged)
         assert ident.frames_used["channels"] == ["theta2", "theta3"] and set(ident.sigma_deg) == {"theta2", "theta3"}
@@ -401,19 +431,26 @@ def test_without_a_stroke_only_the_linkage_and_its_plays_are_fitted(full_fits):
     assert ident.frames_used["channels"] == ["theta1", "theta2", "theta3"] and ident.frames_used["frames"] == 3
 
 
-def test_too_few_frames_is_a_failure_that_says_how_many_are_needed(full_fits):
-    df, nominal, crank, _, engaged, _ = full_fits[0]
+def test_too_few_frames_is_a_failure_that_says_how_many_are_needed(plants):
+    df, nominal, crank, _, engaged = plants[0]
     few = {j: engaged[j] & (np.cumsum(engaged[j]) <= 3) for j in (1, 2, 3)}
     ident = identify(df, nominal, crank, few, fit=("phi2", "b2_deg"))
-    assert not ident.success and ident.variables == {} and ident.design is None
+    assert ident.success is False and ident.variables == {} and ident.design is None
+    j = ident.to_json()
+    assert j["design"] is None and j["actuator_geometry"] is None and j["identified"] == j["held_by_prior"] == []
     assert ident.message == "only 3 frame(s) with all measured angles past the play take-up; need at least 4"
     assert ident.frames_used == {"frames": 3, "channels": ["theta1", "theta2", "theta3"]}
     four = {j: engaged[j] & (np.cumsum(engaged[j]) <= 4) for j in (1, 2, 3)}
-    assert identify(df, nominal, crank, four, fit=("phi2", "b2_deg")).frames_used["frames"] == 4
+    enough = identify(df, nominal, crank, four, fit=("phi2", "b2_deg"))     # two frames a variable: a fit
+    assert enough.success is True and enough.frames_used["frames"] == 4 and set(enough.variables) == {"phi2", "b2_deg"}
     # a frame counts only when every channel has it, engaged and measured
-    one_off = dict(engaged)
-    one_off[3] = engaged[3] & (np.arange(len(df)) != np.flatnonzero(engaged[3])[0])
-    assert identify(df, nominal, crank, one_off, fit=("phi2",)).frames_used["frames"] == engaged[1].sum() - 1
+    for j in (1, 2, 3):
+        one_off = dict(engaged)
+        one_off[j] = engaged[j] & (np.arange(len(df)) != np.flatnonzero(engaged[j])[0])
+        assert identify(df, nominal, crank, one_off, fit=("phi2",)).frames_used["frames"] == engaged[1].sum() - 1
+    # masks of 0/1 (a table's int column) select the same frames
+    ints = {j: engaged[j].astype(int) for j in (1, 2, 3)}
+    assert identify(df, nominal, crank, ints, fit=("phi2",)).frames_used["frames"] == engaged[1].sum()
     lost = df.copy()
     lost.loc[np.flatnonzero(engaged[1])[:2], "theta1_deg"] = np.nan
     lost.loc[np.flatnonzero(engaged[1])[2], "theta2_deg"] = np.nan
@@ -424,22 +461,39 @@ def test_too_few_frames_is_a_failure_that_says_how_many_are_needed(full_fits):
     assert not empty.success and empty.frames_used["frames"] == 0
 
 
-def test_more_frames_than_the_limit_are_subsampled_evenly_from_first_to_last(linear):
+def test_more_frames_than_the_limit_are_subsampled_evenly_from_first_to_last(linear, monkeypatch):
+    import rig.analysis._identify as module
+    assert MAX_FIT_FRAMES == 20000
+    limit = 1000                                   # the limit lowered, so the test stays fast
+    monkeypatch.setattr(module, "MAX_FIT_FRAMES", limit)
     df, nominal, crank, engaged, r, *_ = linear
     used = df.iloc[r].reset_index(drop=True)
-    reps = MAX_FIT_FRAMES // len(used) + 2
-    big = pd.concat([used] * reps, ignore_index=True)
-    # the first and the last frame carry a 50° error: both are in an even subsample from first to last
-    big.loc[[0, len(big) - 1], "theta2_deg"] += 50.0
+    big = pd.concat([used] * (limit // len(used) + 2), ignore_index=True)
+    # the first and the last frame carry a 20° error: both are in an even subsample from first to last
+    big.loc[[0, len(big) - 1], "theta2_deg"] += 20.0
     ident = identify(big, nominal, crank, {j: np.ones(len(big), bool) for j in (1, 2, 3)}, {2: 1.2}, fit=("phi2",))
-    assert ident.frames_used["frames"] == MAX_FIT_FRAMES
+    assert ident.frames_used["frames"] == limit
     clean = identify(used, nominal, crank, {j: np.ones(len(used), bool) for j in (1, 2, 3)}, {2: 1.2}, fit=("phi2",))
     s0 = clean.sigma_deg["theta2"]
-    assert ident.sigma_deg["theta2"] == pytest.approx(math.sqrt(s0 ** 2 + 2 * 50.0 ** 2 / MAX_FIT_FRAMES), rel=0.05)
+    assert ident.sigma_deg["theta2"] == pytest.approx(math.sqrt(s0 ** 2 + 2 * 20.0 ** 2 / limit), rel=0.05)
+    exact = big.iloc[1:limit + 1]                                     # exactly the limit: every frame
+    once = identify(exact, nominal, crank, {j: np.ones(limit, bool) for j in (1, 2, 3)}, {2: 1.2}, fit=("phi2",))
+    assert once.frames_used["frames"] == limit
 
 
 def test_the_documented_thresholds():
     assert (BACKLASH_CI_DEG, IDENTIFIED_SHARE, POSE_BINS) == (0.5, 0.5, 20)
+
+
+def test_each_play_width_alone_is_its_truth():
+    """The linkage and crank exact and held, the other widths held at their truth: each width is the ± step between
+    the directions, tightly pinned."""
+    df, nominal, crank, truth, engaged = prepared(seed=8, deviations={}, crank_deviations={})
+    start = {j: truth["backlash_deg"][f"theta{j}"] for j in (1, 2, 3)}
+    for j in (1, 2, 3):
+        b = identify(df, nominal, crank, engaged, start, fit=(f"b{j}_deg",)).variables[f"b{j}_deg"]
+        true = truth["backlash_deg"][f"theta{j}"]
+        assert b["ci95"][0] < true < b["ci95"][1] and b["std"] < 0.1 * true, (j, b)
 
 
 def test_a_camera_latency_is_recovered_with_its_sign():
