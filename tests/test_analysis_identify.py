@@ -513,6 +513,12 @@ def test_a_play_width_is_identified_only_from_both_directions_and_a_tight_enough
     one_way = {j: engaged[j] & (df["direction"].to_numpy() > 0) for j in (1, 2, 3)}
     b2 = identify(df, nominal, crank, one_way, fit=("b2_deg",)).variables["b2_deg"]
     assert 1.96 * b2["std"] < 0.1 * BACKLASH_CI_DEG and b2["data_share"] == 0.0 and not b2["identified"]
+    # frames at rest (direction 0) are no second direction, with either one
+    direction = df["direction"].to_numpy()
+    for moving in (1, -1):
+        with_rest = {j: (engaged[j] & (direction == moving)) | (direction == 0) for j in (1, 2, 3)}
+        b2 = identify(df, nominal, crank, with_rest, fit=("b2_deg",)).variables["b2_deg"]
+        assert b2["data_share"] == 0.0 and not b2["identified"], moving
     # 2° of noise: the interval's half-width just below the 0.5° bound (seed 6: 0.42°; seeds 6-9 scatter 0.36-0.51°)
     df, nominal, crank, _, engaged = prepared(seed=6, noise_deg=2.0, **plant)
     b2 = identify(df, nominal, crank, engaged, fit=("phi2", "b2_deg")).variables["b2_deg"]
