@@ -208,6 +208,9 @@ EQUIVALENT.update({
                                       _PARTITION.format("2·bin − (s > 0)")),
     (_ID, "x_identify__mutmut_190"): ("pose_groups = np.digitize(th1m, edges[1:-1]) * 3 + (sgn > 0)",
                                       _PARTITION.format("3·bin + (s > 0)")),
+    (_ID, "x_identify__mutmut_305"): ('res = ""',
+                                      "the initial res is never read: the refit loop (range(4), at least once) "
+                                      "assigns it first"),
     (_ID, "x_identify__mutmut_411"): ("_, sv, vt = np.linalg.svd(jd, full_matrices=None)",
                                       "numpy's svd only tests `if full_matrices:`; None is falsy like False"),
 })
