@@ -365,6 +365,9 @@ def test_the_full_fit_reports_what_the_data_determine(plants):
     for w in ident.weakest_directions:
         coeffs = list(w["combination"].values())
         assert len(coeffs) == 4 and [abs(c) for c in coeffs] == sorted((abs(c) for c in coeffs), reverse=True)
+        # the 4 largest components of a unit vector, to 3 decimals
+        assert sum(c ** 2 for c in coeffs) <= 1 + 2e-3 and all(c == round(c, 3) for c in coeffs)
+        assert any(c != round(c) for c in coeffs)
     # a delay looks like θ1's play at constant speed: the two trade off (posterior correlation)
     c = ident.correlations
     assert set(c) == {"latency_s:b1_deg", "latency_s:u0_mm"} and all(-1 <= x <= 1 for x in c.values())
