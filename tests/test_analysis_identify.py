@@ -222,11 +222,12 @@ def test_a_linear_fit_is_its_closed_form_estimate_interval_share_and_singular_va
 
 def test_the_number_of_evaluations_is_the_total_over_every_fit(linear, monkeypatch):
     import rig.analysis._identify as module
-    calls = []
+    calls, results = [], []
 
     def counted(*args, **kwargs):
         out = module_least_squares(*args, **kwargs)
         calls.append(out.nfev)
+        results.append(out)
         return out
     module_least_squares = module.least_squares
     monkeypatch.setattr(module, "least_squares", counted)
@@ -234,6 +235,9 @@ def test_the_number_of_evaluations_is_the_total_over_every_fit(linear, monkeypat
     ident = identify(df, nominal, crank, engaged, fit=("phi2", "b2_deg"))
     # at least a first fit, a refit with the residual covariance and the final one; at most 4 + 2
     assert 3 <= len(calls) <= 6 and ident.nfev == sum(calls)
+    # success, message and cost are the last fit's
+    assert ident.success is bool(results[-1].success) and ident.message == results[-1].message
+    assert isinstance(ident.message, str) and ident.cost == float(results[-1].cost)
 
 
 def expected_inflation(ident, df, r, base):
