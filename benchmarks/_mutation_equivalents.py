@@ -211,6 +211,14 @@ EQUIVALENT.update({
     (_ID, "x_identify__mutmut_305"): ('res = ""',
                                       "the initial res is never read: the refit loop (range(4), at least once) "
                                       "assigns it first"),
+    (_ID, "x_residual_inflation__mutmut_28"): ("if denom < 0:",
+                                              "a zero-variance channel then gives NaN autocorrelations and "
+                                              "max(worst, NaN) keeps worst; its design effect is 1 (no spread "
+                                              "within groups): the same result"),
+    (_ID, "x__design_effect__mutmut_32"): ("if not (within > 0 and between >= 0):",
+                                           "between = 0 gives ICC 0, and 1 + (m - 1)·0 is the same 1.0"),
+    (_ID, "x__design_effect__mutmut_40"): ("icc = min(2.0, between / (between + within))",
+                                           "with within > 0 and between > 0 the ICC is below 1: neither clip applies"),
     (_ID, "x_identify__mutmut_411"): ("_, sv, vt = np.linalg.svd(jd, full_matrices=None)",
                                       "numpy's svd only tests `if full_matrices:`; None is falsy like False"),
 })

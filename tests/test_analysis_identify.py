@@ -97,6 +97,8 @@ def test_the_inflation_of_a_drift_is_its_bartlett_sum_worst_channel_and_never_be
     assert residual_inflation(np.column_stack([np.full(100, 3.0), alternating])) == 1.0     # a constant channel
     # a constant channel is skipped, not the end of the search
     assert residual_inflation(np.column_stack([np.full(2000, 3.0), drift])) == pytest.approx(expected, rel=1e-9)
+    # the sum is scale-free: small residuals count as large ones
+    assert residual_inflation(drift * 1e-3) == pytest.approx(expected, rel=1e-9)
     ramp = np.array([0.0, 1.0, 2.0, 3.0, 4.0])                   # 5 frames: one lag, ρ_1 = 0.4, weight ½
     assert bartlett(ramp) == pytest.approx(1.4) and residual_inflation(ramp) == pytest.approx(1.4)
     assert residual_inflation(drift[:3]) == 1.0                                              # too short for a lag
