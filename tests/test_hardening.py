@@ -619,14 +619,15 @@ def test_13_what_the_chain_does_not_prove_stays_unnamed(occluded):
 
 # -- a fresh round: tests/hostile.py ------------------------------------------------------------------------------
 def test_a_seeded_hostile_round_finds_no_traceback_hang_or_silently_wrong_result():
-    """The generator of issue 14's round, bounded: ~40 s of cases plus one signalled run (seed printed).
+    """The generator of issue 14's round, bounded: ~25 s of cases plus one signalled run (seed printed); the
+    suite's 5 min budget on two cores leaves it that much (`python tests/hostile.py` runs longer rounds).
 
     CI runs fixed seeds (each once found a defect, now fixed), so a submission's CI does not depend on a draw;
     `RIG_HOSTILE_SEED=random` (or `python tests/hostile.py`) explores a fresh one."""
     import random
     chosen = os.environ.get("RIG_HOSTILE_SEED", "938381282")
     seed = random.SystemRandom().randrange(2**31) if chosen == "random" else int(chosen)
-    r = subprocess.run([sys.executable, str(ROOT / "tests" / "hostile.py"), "--seed", str(seed), "--budget", "40"],
+    r = subprocess.run([sys.executable, str(ROOT / "tests" / "hostile.py"), "--seed", str(seed), "--budget", "25"],
                        capture_output=True, text=True, timeout=400, cwd=ROOT,
                        env={**os.environ, "PYTHONPATH": str(ROOT)})
     print(r.stdout)
