@@ -91,8 +91,8 @@ def start_harness(*options: str, timeout_s: float = 10.0) -> tuple[subprocess.Po
         text=True,
         start_new_session=True,   # a session (and scheduler autogroup) of its own, as rig starts it
     )
-    from rig.hardware._open import harness_priority
-    harness_priority(proc.pid)   # the simulated Uno ahead of the tests' load, as a real one has its own CPU
+    from rig.hardware._open import twin_priority
+    twin_priority(proc.pid)   # the simulated Uno ahead of the tests' load, as a real one has its own CPU
     ready, _, _ = select.select([proc.stdout], [], [], timeout_s)
     line = proc.stdout.readline() if ready else ""
     if not line.startswith("PTY "):

@@ -96,10 +96,11 @@ def test_the_threaded_sim_camera_counts_frames_lost_when_the_reader_falls_behind
         for before, after in zip(frames, frames[1:]):
             assert after.index - before.index - 1 == after.dropped, [(f.index, f.dropped) for f in frames]
         assert sum(f.dropped for f in frames) >= 1
-        # and each lost exposure has a cause (some may not have reached a delivered frame yet); a full buffer is
-        # the reader's (or, while a picture is still being drawn, the simulator's), never the bus's (rate 0)
+        # and each lost exposure before a delivered frame has exactly one cause (those after the last one read are
+        # in no frame's gap and not counted); a full buffer is the reader's (or, while a picture is still being
+        # drawn, the simulator's), never the bus's (rate 0)
         causes = cam.drop_causes
-        assert sum(causes.values()) >= sum(f.dropped for f in frames) and causes["bus"] == 0
+        assert sum(causes.values()) == sum(f.dropped for f in frames) == cam.dropped_total and causes["bus"] == 0
         assert causes["reader"] + causes["render"] >= 1, causes
     finally:
         cam.close()

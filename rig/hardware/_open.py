@@ -233,9 +233,10 @@ class _SimavrActuator(SerialActuator):
                 shutil.rmtree(self._truth_dir, ignore_errors=True)
 
 
-def harness_priority(pid: int) -> None:
-    """A real Uno has a CPU of its own; the harness emulating it in real time gets ahead of the host's work
-    (nice -10) so a loaded machine does not stall the simulated device. Needs root (or CAP_SYS_NICE); else as is.
+def twin_priority(pid: int) -> None:
+    """A real Uno has a CPU of its own, and so has a real camera; a twin emulating one in real time (the simavr
+    harness, the sim camera's render processes) gets ahead of the host's work (nice -10) so a loaded machine does
+    not stall the simulated device. Needs root (or CAP_SYS_NICE); else as is.
 
     The harness runs in a session of its own, and with the kernel's autogroup scheduling (Debian's default) a
     process's nice only ranks it inside its session's group: across sessions the CPU is shared by group, so a
@@ -267,7 +268,7 @@ def start_harness(options: list[str], elf: Path | None = None, harness: Path | N
     log = tempfile.TemporaryFile(mode="w+")
     proc = subprocess.Popen([str(harness), str(elf), *options], stdout=subprocess.PIPE, stderr=log, text=True,
                             start_new_session=True)
-    harness_priority(proc.pid)
+    twin_priority(proc.pid)
     ready, _, _ = select.select([proc.stdout], [], [], timeout_s)
     line = proc.stdout.readline().strip() if ready else ""
     if not line.startswith("PTY "):

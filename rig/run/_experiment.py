@@ -92,7 +92,9 @@ def build_sim_rig(cfg: dict, design, geometry, clock, *, calibration=None, actua
                     led=Led(tuple(led["position_mm"]), float(led["diameter_mm"]), tuple(led["on_bgr"]),
                             tuple(led["off_bgr"])),
                     led_state=getattr(actuator, "led_state", None), device_time=getattr(actuator, "device_time", None))
-    camera = SimCamera(renderer, plant, stroke_mm, clock, fps=fps, webcam=webcam)
+    # in real time the twin draws its pictures in processes of its own, as a real camera is its own hardware
+    camera = SimCamera(renderer, plant, stroke_mm, clock, fps=fps, webcam=webcam,
+                       processes=not isinstance(clock, VirtualClock))
     truth = plant.truth()
     truth["render"] = dict(sim["render"])
     truth["camera_bump"] = {k: list(v) for k, v in bump.items()}

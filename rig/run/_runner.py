@@ -11,6 +11,7 @@ status (complete | aborted | failed) and the reason.
 from __future__ import annotations
 
 import bisect
+import gc
 import math
 import platform
 import signal
@@ -241,6 +242,10 @@ class Runner:
                                     if virtual else "t_utc = t0_utc + t_s; the host's UTC is as good as its NTP sync")
         status, reason = "complete", "profile finished"
         old_signals = self._install_signals()
+        # Everything built so far (the libraries' objects: a few hundred thousand) out of the collector's sight
+        # for the run: a full collection of them took 67 ms at 60 fps, longer than the camera's 4 buffers last.
+        gc.collect()
+        gc.freeze()
         try:
             self._event("start", "run started", sources=self.sources)
             self._connect()
@@ -272,6 +277,7 @@ class Runner:
                 reason = f"{reason}; {stopped}"
             return self._close(status, reason)
         finally:
+            gc.unfreeze()    # collectable again: a process running many runs does not keep each one's garbage
             self.old_signals = old_signals
             if not self.keep_signals:
                 restore_signals(old_signals)

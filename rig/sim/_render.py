@@ -141,6 +141,27 @@ class Exposure:
     led_on: Callable[[np.ndarray], np.ndarray] | None = None  # times (s, array) -> on (bool array)
 
 
+class LedSamples:
+    """``Exposure.led_on`` as a table: the LED's state at the times a frame's drawing asks for (Renderer.led_times),
+    read from the device once the exposure is over. Unlike a closure over the device it pickles, so a render
+    process can draw the LED."""
+
+    def __init__(self, times, states) -> None:
+        t = np.asarray(times, float).ravel()
+        order = np.argsort(t, kind="stable")
+        self.times, self.states = t[order], np.asarray(states, bool).ravel()[order]
+
+    def __call__(self, t) -> np.ndarray:
+        t = np.asarray(t, float).ravel()
+        if not len(self.times):
+            return np.zeros(len(t), bool)
+        i = np.clip(np.searchsorted(self.times, t), 1, len(self.times) - 1) if len(self.times) > 1 \
+            else np.zeros(len(t), int)
+        if len(self.times) > 1:     # the nearest sample (the times asked for are the ones sampled)
+            i = np.where(np.abs(self.times[i - 1] - t) <= np.abs(self.times[i] - t), i - 1, i)
+        return self.states[i]
+
+
 @dataclass
 class Frame:
     """One rendered frame with its ground truth."""
@@ -226,6 +247,7 @@ class Renderer:
         self.calibration = calibration
         self.design = design
         self.conditions = conditions or RenderConditions()
+        self.seed = seed
         self.rng = np.random.default_rng(seed)
         self.width, self.height = (int(v) for v in calibration.image_size)
         from rig._image_file import DEFAULT_MAX_PIXELS
@@ -237,6 +259,11 @@ class Renderer:
         self._background = self._draw_static()
         self._noise_bank = self._make_noise_bank()
         self._blur_kernel = self._make_blur_kernel()
+
+    def recipe(self) -> dict:
+        """The arguments that build this renderer again (a few kB to send to another process, not its tables)."""
+        return {"calibration": self.calibration, "design": self.design, "conditions": self.conditions,
+                "seed": self.seed}
 
     # -- static parts ---------------------------------------------------------------------------------------
     def _pixel_to_plane_map(self) -> np.ndarray:
@@ -527,26 +554,41 @@ class Renderer:
         extra["highlight"] = {"marker": name, "offset_mm": [float(ox), float(oy)], "radius_mm": hl.radius_mm}
         return (x0, y0, x1, y1), cover, spot
 
-    def _draw_led(self, img: np.ndarray, exposure: Exposure) -> dict:
-        """The sync LED, row by row: each row's brightness is the share of its exposure window the LED was on."""
+    def _led_rows(self, exposure: Exposure):
+        """The sync LED's coverage and the times its rows are exposed: (hit, row x sample times, centre time,
+        centre px), or None when it is out of view. Times are from the frame's reference instant (s)."""
         led = exposure.led
         hit = self._disc_coverage(np.asarray(led.position_mm, float), led.diameter_mm / 2)
         if hit is None:
-            return {"led_on": None, "led_fraction": None}
-        (x0, y0, x1, y1), cover = hit
+            return None
+        (x0, y0, x1, y1), _ = hit
         H = float(self.height)
         n = 16 if exposure.exposure_s > 0 else 1
         s = ((np.arange(n) + 0.5) / n - 0.5) * exposure.exposure_s
         t_row = (np.arange(y0, y1) + 0.5 - H / 2) / H * exposure.readout_s
-        on = np.asarray(exposure.led_on((t_row[:, None] + s[None, :]).ravel()), bool).reshape(len(t_row), n)
+        centre_px = self._project(np.asarray(led.position_mm, float)[None])[0]
+        t_centre = (centre_px[1] + 0.5 - H / 2) / H * exposure.readout_s
+        return hit, t_row[:, None] + s[None, :], float(t_centre), centre_px
+
+    def led_times(self, exposure: Exposure) -> np.ndarray:
+        """Every time (s from the reference instant) at which drawing this frame's LED asks ``exposure.led_on``."""
+        rows = self._led_rows(exposure) if exposure.led is not None else None
+        return np.empty(0) if rows is None else np.append(rows[1].ravel(), rows[2])
+
+    def _draw_led(self, img: np.ndarray, exposure: Exposure) -> dict:
+        """The sync LED, row by row: each row's brightness is the share of its exposure window the LED was on."""
+        led = exposure.led
+        rows = self._led_rows(exposure)
+        if rows is None:
+            return {"led_on": None, "led_fraction": None}
+        ((x0, y0, x1, y1), cover), t_grid, t_centre, centre_px = rows
+        on = np.asarray(exposure.led_on(t_grid.ravel()), bool).reshape(t_grid.shape)
         frac = on.mean(axis=1).astype(np.float32)
         off_c, on_c = np.asarray(led.off_bgr, np.float32), np.asarray(led.on_bgr, np.float32)
         colour = (off_c + (on_c - off_c) * frac[:, None])[:, None, :] * self._illum[y0:y1, x0:x1, None]
         roi = img[y0:y1, x0:x1]
         cov = cover[..., None]
         roi[:] = np.clip(roi * (1.0 - cov) + colour * cov + 0.5, 0, 255).astype(roi.dtype)
-        centre_px = self._project(np.asarray(led.position_mm, float)[None])[0]
-        t_centre = (centre_px[1] + 0.5 - H / 2) / H * exposure.readout_s
         weights = cover.sum(axis=1)
         return {"led_on": bool(np.asarray(exposure.led_on(np.array([t_centre])), bool)[0]),
                 "led_fraction": float((frac * weights).sum() / max(weights.sum(), 1e-9)),

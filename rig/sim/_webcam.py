@@ -102,8 +102,6 @@ class Webcam:
         self.device_time = device_time or (lambda t: t)
         self._ae = 0.0                       # log exposure offset of the auto-exposure loop
         self._awb = np.zeros(2)              # log B and R gain offsets of the auto-white-balance loop
-        self._params = [cv2.IMWRITE_JPEG_QUALITY, int(spec.jpeg_quality),
-                        cv2.IMWRITE_JPEG_SAMPLING_FACTOR, cv2.IMWRITE_JPEG_SAMPLING_FACTOR_420]
 
     def shot(self, t_true_s: float, theta_rate) -> Shot:
         """Decide exposure ``t_true_s`` (true mid-exposure of the centre row, rig clock)."""
@@ -144,11 +142,17 @@ class Webcam:
         return Shot(exposure, bool(u_drop < s.drop_rate), s.latency_ms / 1000 + jitter)
 
     def deliver(self, image: np.ndarray) -> bytes | None:
-        """The bytes the camera sends of the frame (one JPEG), or None for a raw camera (the picture itself).
-        Decoding them is the reader's work, as with a real camera: it counts in rig's own per-frame CPU."""
-        if self.spec.fourcc == "BGR3":
-            return None
-        ok, buf = cv2.imencode(".jpg", image, self._params)
-        if not ok:   # pragma: no cover - OpenCV encodes any 8-bit BGR image
-            raise RuntimeError("JPEG encoding failed")
-        return buf.tobytes()
+        """What the camera sends of the rendered picture: see :func:`deliver`."""
+        return deliver(self.spec, image)
+
+
+def deliver(spec: WebcamSpec, image: np.ndarray) -> bytes | None:
+    """The bytes the camera sends of the frame (one JPEG), or None for a raw camera (the picture itself).
+    Decoding them is the reader's work, as with a real camera: it counts in rig's own per-frame CPU."""
+    if spec.fourcc == "BGR3":
+        return None
+    ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(spec.jpeg_quality),
+                                           cv2.IMWRITE_JPEG_SAMPLING_FACTOR, cv2.IMWRITE_JPEG_SAMPLING_FACTOR_420])
+    if not ok:   # pragma: no cover - OpenCV encodes any 8-bit BGR image
+        raise RuntimeError("JPEG encoding failed")
+    return buf.tobytes()
