@@ -47,6 +47,7 @@ class CameraFrame:
     stamp: str = "arrival"                      # driver | sim | arrival: where t_s came from
     t_arrival_s: float | None = None            # host clock when the frame reached user space
     exposure_s: float | None = None             # exposure time, when known
+    read_cpu_s: float = 0.0                     # CPU the reading took on a grabber thread (dequeue, decode)
 
 
 class CameraSource:

@@ -31,6 +31,7 @@ from rig.data import DatasetWriter, RunLog
 from rig.data._rerun import LINKAGE_MM, LINKAGE_PX, MEASURED_COLOR, MODEL_COLOR, MODEL_MM, MODEL_PX
 from rig.errors import ActuatorFault, DatasetError, DeviceTimeout, RigError
 from rig.hardware._clock import utc_offset
+from rig.hardware._grabber import Grabber
 from rig.hardware._messages import POSITION_AGE_S
 from rig.run._compare import model_angles_deg, model_pose, percent_errors, run_summary
 from rig.hardware._protocol_codes import Event
@@ -225,6 +226,10 @@ class Runner:
         return report
 
     def run(self, plan) -> RunResult:
+        if getattr(self.camera, "live", False) and getattr(self.clock, "source", "") != "virtual":
+            # frames are taken off the camera by a thread of their own as they come: the loop's pauses cost none
+            got = (getattr(self.camera, "report", None) or {}).get("got") or {}
+            self.camera = Grabber(self.camera, getattr(self.camera, "fps", None) or got.get("fps"))
         try:
             self._open_outputs()
         except BaseException:
@@ -392,7 +397,8 @@ class Runner:
                 phase, cycle, cmd_mm = self._step_states[bisect.bisect_right(self._step_times, frame.t_s) - 1]
                 self._record_frame(frame, t_rel, phase, cycle, cmd_mm)
                 self.processing_s.append(time.perf_counter() - t_proc)
-                self.cpu_s[self.frames - 1] = time.thread_time() - t_cpu
+                # the loop's CPU for this frame, and the grabber's for reading it (dequeue, decode)
+                self.cpu_s[self.frames - 1] = time.thread_time() - t_cpu + getattr(frame, "read_cpu_s", 0.0)
                 if self.frames <= 2:
                     self._find_sim_threads()
                 self.writer.raise_if_failed()
@@ -777,7 +783,7 @@ class Runner:
             self.writer.sync()
         except Exception:  # noqa: BLE001 - close() reports a failed write
             pass
-        if self.cpu_s:   # rig's own CPU a frame: the loop thread's plus the frame's image write (a worker)
+        if self.cpu_s:   # rig's own CPU a frame: the loop thread's, its read (grabber) and image write (a worker)
             cpu = np.array([c + self.writer.image_cpu_s.get(f, 0.0) for f, c in self.cpu_s.items()]) * 1000
             summary.update(cpu_ms_median=float(np.median(cpu)), cpu_ms_p95=float(np.percentile(cpu, 95)))
             if getattr(self, "_process_cpu_s", None) is not None and self.frames:
