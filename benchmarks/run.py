@@ -40,14 +40,15 @@ def _bare_decode_cpu_ms(frames: int = 30, quality: int = 90) -> tuple[float, flo
     det = MarkerDetector(cal, design)
     jpegs = [cv2.imencode(".jpg", r.render_theta1(float(a)).image, [cv2.IMWRITE_JPEG_QUALITY, quality])[1].tobytes()
              for a in np.radians(np.linspace(0, 37, frames))]
-    t = time.thread_time()
-    images = [decode_jpeg(j) for j in jpegs]
-    decode = (time.thread_time() - t) / frames * 1000
-    det.detect(images[0])
-    t = time.thread_time()
-    for img in images:
+    det.detect(decode_jpeg(jpegs[0]))
+    decode = detect = 0.0
+    for j in jpegs:    # one picture at a time, as the loop does (thirty kept at once would time page faults)
+        t = time.thread_time()
+        img = decode_jpeg(j)
+        t1 = time.thread_time()
         det.detect(img)
-    return decode, (time.thread_time() - t) / frames * 1000
+        decode, detect = decode + t1 - t, detect + time.thread_time() - t1
+    return decode / frames * 1000, detect / frames * 1000
 
 
 def _bare_ms(frames: int = 60) -> tuple[float, float]:
@@ -92,7 +93,7 @@ def _mjpg_run(cfg, out: Path, seconds: float, quality: int, busy: bool) -> dict:
            # whose the drops were: rig's loop left no free buffer ("reader"), or the twin's own capture thread and
            # renderers fell behind (the simulator starved; a real camera's exposures do not wait for the host)
            "dropped_by_rig": causes.get("reader"), "dropped_by_the_twin": causes.get("capture", 0) + causes.get("render", 0)
-           if causes else None,
+           if causes else None, "drop_causes": causes or None,
            "cpu_ms_median": s.get("cpu_ms_median"), "cpu_ms_p95": s.get("cpu_ms_p95"), "cpu_target_ms": 4.0,
            "process_cpu_ms_per_frame": s.get("process_cpu_ms_per_frame"),
            "wall_ms_p95": s.get("processing_ms_p95"),

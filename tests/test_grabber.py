@@ -70,7 +70,7 @@ def test_a_pause_longer_than_the_driver_buffers_costs_no_frame_with_the_grabber(
     from tests.test_run_camera import _StubPlant, _StubRenderer
 
     def frames_after_a_pause(grab: bool):
-        cam = SimCamera(_StubRenderer(), _StubPlant(), lambda: 1.0, MonotonicClock(), fps=30.0, buffer_frames=3)
+        cam = SimCamera(_StubRenderer(), _StubPlant(), lambda t: 1.0, MonotonicClock(), fps=30.0, buffer_frames=3)
         cam = Grabber(cam, fps=30.0, max_s=1.0) if grab else cam
         try:
             frames = [cam.read()]

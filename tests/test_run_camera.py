@@ -67,7 +67,7 @@ class _StubPlant:
 def test_the_sim_camera_on_a_virtual_clock_delivers_every_frame_on_schedule_and_services_the_rig():
     clock = VirtualClock()
     from rig.sim._camera import SimCamera
-    cam = SimCamera(_StubRenderer(), _StubPlant(), lambda: 1.0, clock, fps=10.0)
+    cam = SimCamera(_StubRenderer(), _StubPlant(), lambda t: 1.0, clock, fps=10.0)
     calls = []
     cam.idle = lambda: calls.append(clock.now())
     frames = [cam.read() for _ in range(4)]
@@ -84,7 +84,7 @@ def test_the_threaded_sim_camera_counts_frames_lost_when_the_reader_falls_behind
     import time
 
     from rig.sim._camera import SimCamera
-    cam = SimCamera(_StubRenderer(), _StubPlant(), lambda: 1.0, MonotonicClock(), fps=100.0, buffer_frames=2)
+    cam = SimCamera(_StubRenderer(), _StubPlant(), lambda t: 1.0, MonotonicClock(), fps=100.0, buffer_frames=2)
     try:
         first = cam.read()
         time.sleep(0.3)                 # ~30 frame periods: the 2-frame buffer overflows
@@ -104,3 +104,26 @@ def test_the_threaded_sim_camera_counts_frames_lost_when_the_reader_falls_behind
         assert causes["reader"] + causes["render"] >= 1, causes
     finally:
         cam.close()
+
+
+def test_exposures_the_capture_thread_reaches_late_are_taken_with_the_stroke_of_their_own_time():
+    import time
+
+    from rig.sim._camera import SimCamera
+    calls = []
+
+    def stroke(t):                      # the third exposure's thread stalls 0.12 s (7 periods at 60 fps)
+        calls.append(t)
+        if len(calls) == 3:
+            time.sleep(0.12)
+        return 2.0 * t
+    cam = SimCamera(_StubRenderer(), _StubPlant(), stroke, MonotonicClock(), fps=60.0, buffer_frames=12)
+    try:
+        frames = [cam.read() for _ in range(14)]
+    finally:
+        cam.close()
+    assert [f.index for f in frames] == list(range(14)) and not any(f.dropped for f in frames)
+    assert cam.drop_causes["capture"] == 0
+    for f in frames:                    # each frame's truth is the stroke at its exposure, not when it was taken
+        assert f.truth["stroke_mm"] == pytest.approx(2.0 * f.t_s)
+    assert np.diff([f.t_s for f in frames]) == pytest.approx(1 / 60)

@@ -75,7 +75,7 @@ def _camera():
     plant = LinkagePlant(DESIGN, SliderCrank.from_json(DEFAULTS["actuator"]["geometry"]), PlantSpec())
     clock = MonotonicClock()
     webcam = Webcam(SPEC, 1 / 30, seed=1)
-    return SimCamera(_renderer(), plant, lambda: 3.0 + 2.0 * np.sin(clock.now()), clock, fps=30.0, webcam=webcam,
+    return SimCamera(_renderer(), plant, lambda t: 3.0 + 2.0 * np.sin(t), clock, fps=30.0, webcam=webcam,
                      processes=True)
 
 

@@ -54,8 +54,8 @@ def _camera(spec: WebcamSpec, seed: int, *, led=None, led_state=None):
     period = 2 * (hi - lo) / SPEED
     phase0 = 0.37 * seed                # each segment starts elsewhere in the cycle (both directions covered)
 
-    def stroke():
-        ph = (clock.now() + phase0) % period
+    def stroke(t):
+        ph = (t + phase0) % period
         return lo + SPEED * ph if ph < period / 2 else hi - SPEED * (ph - period / 2)
     webcam = Webcam(spec, 1 / FPS, seed=seed, led=led, led_state=led_state)
     return SimCamera(renderer, plant, stroke, clock, fps=FPS, webcam=webcam)

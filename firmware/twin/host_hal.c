@@ -19,9 +19,12 @@
 #define PLANT_STEP_US 100u
 #define ADC_CONVERSION_US 104.0   /* 13 ADC clocks at 16 MHz / 128: the Uno's free-running ADC */
 
+#define ROD_HISTORY_MS 256     /* how far back a late camera exposure can ask where the rod was */
+
 struct rig_twin {
     plant_t plant;
     double rod_prev_mm;       /* the rod a millisecond before now_ms (twin_rod_at: the rod between ticks) */
+    double rod_hist_mm[ROD_HISTORY_MS];   /* the rod at each of the last ms ticks, by now_ms % ROD_HISTORY_MS */
     rig_controller_t ctl;
     rig_protocol_t proto;
     uint32_t now_ms;
@@ -123,6 +126,8 @@ static double bridge_drive(const rig_twin_t *t)
 static void boot(rig_twin_t *t)
 {
     t->now_ms = 0;
+    for (unsigned k = 0; k < ROD_HISTORY_MS; k++)   /* device time restarts: the history from here on */
+        t->rod_hist_mm[k] = t->plant.rod_mm;
     t->output = 0;
     t->enable = 0;
     t->adc_sum = 0;
@@ -203,6 +208,7 @@ uint32_t twin_step(rig_twin_t *t, uint32_t n_ms)
         }
         t->adc_next_us -= 1000.0;
         t->now_ms++;
+        t->rod_hist_mm[t->now_ms % ROD_HISTORY_MS] = t->plant.rod_mm;
         /* the sketch's loop(): the bytes received meanwhile, then the control tick, then telemetry and the LED */
         protocol_poll(&t->proto);
         uint8_t event = controller_step(&t->ctl);
@@ -215,9 +221,18 @@ uint32_t twin_step(rig_twin_t *t, uint32_t n_ms)
 
 double twin_rod_at(const rig_twin_t *t, double ms_after)
 {
-    /* the last millisecond's motion carried on: the rod moves smoothly within a millisecond (tens of nm off) */
-    ms_after = ms_after < 0 ? 0 : ms_after > 1 ? 1 : ms_after;
-    return t->plant.rod_mm + (t->plant.rod_mm - t->rod_prev_mm) * ms_after;
+    if (ms_after >= 0) {
+        /* the last millisecond's motion carried on: the rod moves smoothly within a millisecond (tens of nm off) */
+        ms_after = ms_after > 1 ? 1 : ms_after;
+        return t->plant.rod_mm + (t->plant.rod_mm - t->rod_prev_mm) * ms_after;
+    }
+    /* in the past: between the two ticks around it (the oldest kept, further back) */
+    double back = -ms_after > ROD_HISTORY_MS - 2 ? ROD_HISTORY_MS - 2 : -ms_after;
+    uint32_t k = (uint32_t)back;                 /* whole ms before now_ms: between ticks now-k-1 and now-k */
+    double frac = back - k;
+    double a = t->rod_hist_mm[(t->now_ms - k) % ROD_HISTORY_MS];
+    double b = t->rod_hist_mm[(t->now_ms - k - 1) % ROD_HISTORY_MS];
+    return a + (b - a) * frac;
 }
 
 size_t twin_take(rig_twin_t *t, uint8_t *bytes, uint32_t *ms, size_t cap)

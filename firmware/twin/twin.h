@@ -44,8 +44,9 @@ size_t twin_take(rig_twin_t *t, uint8_t *bytes, uint32_t *ms, size_t cap);
 /* Take up to cap sync-LED (D8) pin edges: device ms and level; returns the count. */
 size_t twin_take_led(rig_twin_t *t, uint32_t *ms, uint8_t *level, size_t cap);
 void twin_truth(const rig_twin_t *t, twin_truth_t *out);
-/* The rod (mm) ms_after (0..1) milliseconds past now_ms: the twin is stepped a millisecond at a time, a camera
- * exposes between its steps (extrapolated from the last millisecond's motion). */
+/* The rod (mm) ms_after milliseconds past now_ms: the twin is stepped a millisecond at a time, a camera exposes
+ * between its steps (0..1: extrapolated from the last millisecond's motion); negative, up to 254 ms back: between
+ * the ticks around it (a camera thread that reached its exposure late). */
 double twin_rod_at(const rig_twin_t *t, double ms_after);
 /* The calibration table in use (x16[], um[] of RIG_CAL_MAX_POINTS); returns its count (0: the default). */
 uint8_t twin_calibration(const rig_twin_t *t, uint16_t *x16, uint16_t *um);

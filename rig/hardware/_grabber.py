@@ -24,7 +24,8 @@ class Grabber:
     def __init__(self, camera, fps: float | None, max_s: float = 0.25) -> None:
         self.camera = camera
         self.max_frames = max(4, round(max_s * (fps or 60.0)))
-        self.dropped_by_grabber = 0     # frames the loop was too far behind to take
+        self.dropped_by_grabber = 0     # frames the loop was too far behind to take (counted as delivered ones carry them)
+        self._mine = 0                  # ... of them, since the last queued frame
         self._queue: deque = deque()
         self._cv = threading.Condition()
         self._carry = 0                 # frames lost since the last queued one (the dropped ones' own gaps too)
@@ -57,10 +58,11 @@ class Grabber:
                 with self._cv:
                     if len(self._queue) >= self.max_frames:
                         self._carry += frame.dropped + 1
-                        self.dropped_by_grabber += 1
+                        self._mine += 1
                         continue
                     frame.dropped += self._carry
-                    self._carry = 0
+                    self.dropped_by_grabber += self._mine
+                    self._carry = self._mine = 0
                     self._queue.append(frame)
                     self._cv.notify()
         except BaseException as exc:  # noqa: BLE001 - raised by read() once the frames before it are taken

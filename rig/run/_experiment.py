@@ -73,10 +73,10 @@ def build_sim_rig(cfg: dict, design, geometry, clock, *, calibration=None, actua
     renderer = Renderer(seen_by, plant.design, conditions, seed=int(sim["seed"]))
     actuator = open_actuator(actuator_url or sim["actuator_url"], clock=clock)
     if hasattr(actuator, "plant"):   # in-process twin: the camera sees the rod where it really is, when it is
-        def stroke_mm():             # exposed (the twin is stepped in whole milliseconds, the exposure is between)
-            return actuator.plant.rod_um_at(clock.now()) / 1000.0
+        def stroke_mm(t_s):          # exposed (between the twin's whole-millisecond steps, or in its history)
+            return actuator.plant.rod_um_at(t_s) / 1000.0
     else:                            # firmware in simavr: its plant lives in the harness; use the telemetry
-        def stroke_mm():
+        def stroke_mm(t_s):
             return actuator.status().position_mm
     fps = float(sim["fps"])
     interval = float(cfg["profile"]["capture_interval_s"])

@@ -118,7 +118,8 @@ def _chain(src: Future, dst: Future) -> None:
 
 
 class SimCamera(CameraSource):
-    """Renders ``plant.step(stroke_fn())`` with ``renderer`` at ``fps`` frames per second of the rig clock.
+    """Renders ``plant.step(stroke_fn(t))`` with ``renderer`` at ``fps`` frames per second of the rig clock: ``t`` is
+    the exposure's time, up to ``history_s`` ago (the capture thread may reach an exposure late).
 
     ``webcam`` (rig.sim._webcam.Webcam): the UVC-webcam twin — each exposure integrates the motion (joint rates
     from the last two plant steps), is read out with a rolling shutter, delivered as MJPEG bytes (decoded in
@@ -148,6 +149,7 @@ class SimCamera(CameraSource):
         self.lost = False        # fault injection: the camera goes away
         self.idle = None         # virtual clock: called between short sleeps while waiting for a frame
         self.max_sleep_s = 0.02  # ... so the host keeps talking to the actuator (its watchdog is 0.5 s)
+        self.history_s = 0.2     # how late an exposure can still be taken: stroke_fn(t) reaches this far back
         self._queue: queue.Queue = queue.Queue(maxsize=max(1, int(buffer_frames)))
         self._stop = threading.Event()
         self._error: BaseException | None = None
@@ -178,7 +180,7 @@ class SimCamera(CameraSource):
 
     def _step(self, t_due: float):
         """Expose at ``t_due``: step the plant; returns (index, truth, th, shot) with shot None for a lost frame."""
-        stroke_mm = float(self.stroke_fn())
+        stroke_mm = float(self.stroke_fn(t_due))
         th = tuple(self.plant.step(stroke_mm))
         index = self._next
         self._next += 1
@@ -275,8 +277,11 @@ class SimCamera(CameraSource):
                 if now < t_due:
                     self._stop.wait(min(t_due, exposed[0][0]) - now if exposed else t_due - now)
                     continue
-                if now >= t_due + self.period_s:       # the capture thread itself fell behind: exposures lost
-                    k = int(math.floor((now - self._t0) / self.period_s + 1e-9))
+                # The capture thread itself woke late: the exposures it missed are taken now, each with the rod
+                # where it was then (a real camera's exposures do not wait for the host's CPU); only those further
+                # back than the stroke's history reaches are lost.
+                if now - t_due > self.history_s:
+                    k = int(math.ceil((now - self.history_s - self._t0) / self.period_s - 1e-9))
                     self._lost["capture"] += k - self._next
                     self._next = k
                     t_due = self._t0 + k * self.period_s

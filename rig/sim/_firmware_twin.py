@@ -181,8 +181,9 @@ class TwinPlant:
         return self._twin.truth().rod_mm * 1000.0
 
     def rod_um_at(self, t_s: float) -> float:
-        """The rod at model time ``t_s`` (at or after the twin's last step, within a millisecond): what a camera
-        exposed at ``t_s`` sees. ``rod_um`` is the rod at the last whole millisecond, up to 1 ms earlier."""
+        """The rod at model time ``t_s``: what a camera exposed at ``t_s`` sees. Up to a millisecond past the twin's
+        last step it is extrapolated, up to 254 ms before it read from the twin's history (a camera thread that
+        reached the exposure late). ``rod_um`` is the rod at the last whole millisecond."""
         tw = self._twin
         return library().twin_rod_at(tw._h, (t_s - tw.t_boot_s) * 1000.0 - tw._now_ms) * 1000.0
 
