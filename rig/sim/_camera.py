@@ -71,6 +71,11 @@ def _worker_init(recipe: dict, spec) -> None:
     renderer = Renderer(**recipe)
     renderer.rng = np.random.default_rng([int(recipe["seed"]), os.getpid()])   # each process its own noise
     _WORKER.update(renderer=renderer, spec=spec)
+    # one frame with every effect drawn, so the first real frames do not pay for the first-use costs
+    from rig.sim._render import MARKER_NAMES, Exposure, Highlight, Led
+    warm = Exposure(theta_rate=(0.3, 0.5, 0.8), exposure_s=0.008, readout_s=0.015, led=Led(),
+                    highlight=Highlight(MARKER_NAMES[-1]), led_on=LedSamples([], []))
+    render_shot(renderer, spec, (0.3, 0.6, 0.9), warm if spec is not None else None)
 
 
 def _worker_render(th, exposure):
