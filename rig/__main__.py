@@ -1,3 +1,4 @@
 from rig.cli import main
 
-main()
+if __name__ == "__main__":   # not when a spawned process (the sim camera's renderers) imports it
+    main()

@@ -231,3 +231,13 @@ def test_a_big_blue_object_right_next_to_a_marker_neither_hides_nor_replaces_it(
     d = MarkerDetector(CAL, DESIGN).detect(image)
     assert not d.missing
     assert np.hypot(*np.subtract(d.markers["TIP"], f.markers_px["TIP"])) < 0.1
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_the_detectors_median_is_numpys_median(dtype):
+    from rig.vision._blobs import median
+    rng = np.random.default_rng(7)
+    for n in range(1, 80):                       # odd and even counts, ties included
+        a = np.round(rng.normal(size=n), 1 if n % 3 else 6).astype(dtype)
+        assert median(a) == float(np.median(a)), n
+    assert median([4.0, 1.0, 3.0, 2.0]) == 2.5 and np.isnan(median(np.array([], dtype)))

@@ -44,6 +44,20 @@ class Blob:
         return float(2.0 * np.sqrt(max(self.area_px, 0.0) / np.pi))
 
 
+def median(values) -> float:
+    """``float(np.median(values))`` of a 1-D array or sequence (the same value, NaN when empty) by one partition:
+    np.median's generality costs ~30 µs a call, and the tracked path takes six a frame."""
+    a = np.asarray(values).ravel()
+    n = len(a)
+    if n == 0:
+        return float("nan")
+    k = n // 2
+    if n % 2:
+        return float(np.partition(a, k)[k])
+    p = np.partition(a, (k - 1, k))
+    return float((p[k - 1] + p[k]) / 2)
+
+
 def _hsv_mask(bgr: np.ndarray, cfg: MarkerConfig) -> np.ndarray:
     hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)
     return cv2.inRange(hsv, (cfg.hue_lo, cfg.sat_min, cfg.val_min), (cfg.hue_hi, 255, 255))
@@ -107,7 +121,7 @@ def refine_blob(image: np.ndarray, window: tuple[int, int, int, int], cfg: Marke
     if not cv2.countNonZero(core):
         core = comp
     c = cv2.transform(roi.astype(np.float32), axis.reshape(1, 3))      # chroma of every pixel
-    c_bg = float(np.median(c[ring > 0]))   # the median: a ring partly off the link (TIP) reads the link
+    c_bg = median(c[ring > 0])   # the median: a ring partly off the link (TIP) reads the link
     c_fg = cv2.mean(c, core)[0]
     contrast = c_fg - c_bg
     if contrast <= 1e-3:

@@ -32,7 +32,7 @@ import numpy as np
 from rig.errors import VisionError
 from rig.model._design import Design, load_design
 from rig.model._kinematics import joint_angles_from_points
-from rig.vision._blobs import Blob, find_blobs, refine_blob
+from rig.vision._blobs import Blob, find_blobs, median, refine_blob
 from rig.calibration._file import Calibration
 from rig.vision._config import MarkerConfig
 from rig.vision._identify import NAMES, assign, proven_chain
@@ -313,7 +313,7 @@ class MarkerDetector:
             # A marker partly hidden (or merged with something touching it) has the wrong area, and its centroid
             # is off by up to a pixel: report it missing, never a biased position.
             ratio = np.array([found[n].area_px for n in names]) / area
-            ref = float(np.median(ratio)) if len(names) >= 3 else 1.0
+            ref = median(ratio) if len(names) >= 3 else 1.0
             lo, hi = (cfg.min_area_ratio, cfg.max_area_ratio) if len(names) >= 3 else (0.9, 1.12)
             bad = [(n, "partial" if r < lo * ref else "merged") for n, r in zip(names, ratio)
                    if not lo * ref <= r <= hi * ref]
@@ -380,7 +380,7 @@ class MarkerDetector:
         if dt <= 0:
             return 0.0
         self._periods = (self._periods + [dt])[-15:]
-        period = float(np.median(self._periods))
+        period = median(self._periods)
         return max(1, round(dt / period)) * period
 
     def _update_track(self, found, names, raw, pos) -> None:
