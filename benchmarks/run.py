@@ -9,11 +9,12 @@
 3. Dataset size per frame; θ2/θ3 max % error of the default sim run (the fast one, default configuration).
 4. The webcam twin's MJPG frames (quality ``jpeg_quality``, recorded as delivered), real time, without and with
    one extra CPU-bound process (``python -c 'while 1: pass'``): rig's own CPU a frame (``thread_time`` of the
-   loop thread — JPEG decode, align, detect, compare, record, log; the twin's rendering and JPEG encoding run in
-   its own threads and are excluded), median and p95 against the 4 ms target, drops (the twin's simulated USB
-   losses off), split by whose they were: rig's loop leaving no free buffer (``dropped_by_rig``) or the twin's own
-   capture thread and renderers falling behind (``dropped_by_the_twin``: the simulator starved, which a real
-   camera's exposures do not), and the on-disk size of a 720p frame against 0.35 MB.
+   loop thread — align, detect, compare, record, log — plus the grabber thread's read of the frame — dequeue, JPEG
+   decode — and its file write; the twin's rendering and JPEG encoding run in processes of its own and are
+   excluded), median and p95 against the 4 ms target, drops (the twin's simulated USB losses off), split by whose
+   they were: rig's reader leaving no free buffer (``dropped_by_rig``) or the twin's own capture thread and
+   renderers falling behind (``dropped_by_the_twin``: the simulator starved, which a real camera's exposures do
+   not; ``drop_causes`` has the split), and the on-disk size of a 720p frame against 0.35 MB.
 """
 
 from __future__ import annotations
