@@ -76,6 +76,9 @@ def _worker_init(recipe: dict, spec) -> None:
     warm = Exposure(theta_rate=(0.3, 0.5, 0.8), exposure_s=0.008, readout_s=0.015, led=Led(),
                     highlight=Highlight(MARKER_NAMES[-1]), led_on=LedSamples([], []))
     render_shot(renderer, spec, (0.3, 0.6, 0.9), warm if spec is not None else None)
+    import gc
+    gc.collect()
+    gc.freeze()   # as the run's loop: a full collection of the libraries' objects would stall a frame's drawing
 
 
 def _worker_render(th, exposure):
