@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import queue
 import signal
 import threading
@@ -48,10 +49,8 @@ def render_shot(renderer, spec, th, exposure):
     return frame, (image if data is None else None), data
 
 
-def _worker_init(recipe: dict, spec) -> None:
+def _worker_init(recipe: dict, spec, parent: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the rig's to handle: it closes the camera
-    import os
-
     import numpy as np
 
     from rig.hardware._open import twin_priority
@@ -61,9 +60,8 @@ def _worker_init(recipe: dict, spec) -> None:
     except OSError:
         pass
     twin_priority(os.getpid())   # a real camera's exposures do not wait for the host's CPU
-    parent = os.getppid()
 
-    def orphaned() -> None:      # rig killed (kill -9): nothing else would end this process
+    def orphaned() -> None:      # rig killed (kill -9), even before this process got here: nothing else ends it
         while os.getppid() == parent:
             time.sleep(0.5)
         os._exit(0)
@@ -85,8 +83,9 @@ def _worker_render(th, exposure):
     return render_shot(_WORKER["renderer"], _WORKER["spec"], th, exposure)
 
 
-def _worker_ready() -> bool:
-    return True
+def _worker_ready() -> int:
+    time.sleep(0.05)     # long enough that a process still starting gets one of these, not only the first one up
+    return os.getpid()
 
 
 def _start_processes(renderer, spec, n: int, source: str) -> ProcessPoolExecutor:
@@ -97,7 +96,7 @@ def _start_processes(renderer, spec, n: int, source: str) -> ProcessPoolExecutor
     tables are tens of MB, which spawning would write through a pipe while the caller waits)."""
     import multiprocessing
     pool = ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_worker_init, initargs=(renderer.recipe(), spec))
+                               initializer=_worker_init, initargs=(renderer.recipe(), spec, os.getpid()))
     main = threading.current_thread() is threading.main_thread()
     old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
     try:
@@ -106,8 +105,14 @@ def _start_processes(renderer, spec, n: int, source: str) -> ProcessPoolExecutor
         if main:
             signal.signal(signal.SIGINT, old)
     try:
-        for f in ready:
-            f.result(timeout=120)
+        seen, deadline = set(), time.monotonic() + 120
+        while True:        # until every process has started (a fast one may take several of these)
+            seen.update(f.result(timeout=max(0.1, deadline - time.monotonic())) for f in ready)
+            if len(seen) >= n:
+                break
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"{len(seen)} of {n} started")
+            ready = [pool.submit(_worker_ready) for _ in range(n)]
     except Exception as exc:  # noqa: BLE001 - a process that cannot start is a camera that is not there
         pool.shutdown(wait=False, cancel_futures=True)
         raise DeviceUnavailable(f"{source}: the render processes did not start ({exc!r}); a script that starts "
