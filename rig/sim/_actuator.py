@@ -239,7 +239,7 @@ class SimActuator(SerialActuator):
         self.transport.sync()
         return self.plant.rod_um / 1000.0
 
-    # --- the sync LED as the webcam twin sees it (rig.sim._webcam): called from its render threads ---------
+    # --- the sync LED as the webcam twin sees it (rig.sim._webcam): sampled by its capture thread -----------
     def device_time(self, t_host_s: float) -> float:
         """The device's millis clock (s since its last boot) at rig-clock time ``t_host_s`` (the twin runs on the
         rig clock, so this is exact; a reset moves it)."""
