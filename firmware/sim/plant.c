@@ -156,6 +156,15 @@ double plant_pot_clean_mv(const plant_t *pl, double rod_mm)
     return p->pot_mv_at_0 + span * u + p->pot_nonlin_pct / 100.0 * span * shape;
 }
 
+void plant_bringup_table(const plant_t *pl, unsigned n, double vref_mv, uint16_t *x16, uint16_t *um)
+{
+    for (unsigned i = 0; i < n; i++) {
+        double mm = 0.5 + 49.0 * i / (n - 1);
+        x16[i] = (uint16_t)lround(plant_pot_clean_mv(pl, mm) * 1024.0 * 16.0 / vref_mv);
+        um[i] = (uint16_t)lround(mm * 1000.0);
+    }
+}
+
 double plant_pot_mv(plant_t *pl)
 {
     const plant_params_t *p = &pl->p;

@@ -63,6 +63,10 @@ void plant_step(plant_t *pl, double drive, double dt_s);
 /* The wiper's noiseless voltage at a rod position (mV): the line through pot_mv_at_0/_stroke plus the
  * nonlinearity. */
 double plant_pot_clean_mv(const plant_t *pl, double rod_mm);
+/* The table `rig actuator bringup` leaves with a perfect reference: n points evenly over 0.5..49.5 mm, each the
+ * noise-free pot's reading (1/16 ADC counts at vref_mv) and the position (um). What both twins boot calibrated
+ * with (rig_simavr --calibrated 1, sim://?calibrated=1). */
+void plant_bringup_table(const plant_t *pl, unsigned n, double vref_mv, uint16_t *x16, uint16_t *um);
 /* Wiper voltage now (mV), noise included: draw one sample per ADC conversion. */
 double plant_pot_mv(plant_t *pl);
 

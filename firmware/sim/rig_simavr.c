@@ -110,11 +110,7 @@ static void ee_write(uint16_t addr, uint8_t value)
 static void install_calibration(void)
 {
     rig_calibration_t cal = {.count = RIG_CAL_MAX_POINTS};
-    for (int i = 0; i < RIG_CAL_MAX_POINTS; i++) {
-        double mm = 0.5 + 49.0 * i / (RIG_CAL_MAX_POINTS - 1);
-        cal.x16[i] = (uint16_t)lround(plant_pot_clean_mv(&plant, mm) * 1024.0 * 16.0 / ADC_VREF_MV);
-        cal.um[i] = (uint16_t)lround(mm * 1000.0);
-    }
+    plant_bringup_table(&plant, RIG_CAL_MAX_POINTS, ADC_VREF_MV, cal.x16, cal.um);
     rig_hal_t hal = {.eeprom_read = ee_read, .eeprom_write = ee_write};
     calibration_store(&cal, &hal);
     avr_eeprom_desc_t desc = {.ee = ee_image + RIG_CAL_EEPROM_ADDR, .offset = RIG_CAL_EEPROM_ADDR,

@@ -320,9 +320,9 @@ void twin_set_sensor_open(rig_twin_t *t, int open)
     t->plant.sensor_open = open ? 1 : 0;
 }
 
-double twin_pot_clean_x16(const rig_twin_t *t, double rod_mm)
+void twin_bringup_table(const rig_twin_t *t, uint16_t *x16, uint16_t *um)
 {
-    return plant_pot_clean_mv(&t->plant, rod_mm) * 1024.0 * 16.0 / RIG_ADC_VREF_MV;
+    plant_bringup_table(&t->plant, RIG_CAL_MAX_POINTS, RIG_ADC_VREF_MV, x16, um);
 }
 
 size_t twin_sizeof_truth(void) { return sizeof(twin_truth_t); }

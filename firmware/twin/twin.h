@@ -54,8 +54,8 @@ uint8_t twin_calibration(const rig_twin_t *t, uint16_t *x16, uint16_t *um);
 uint8_t twin_eeprom_calibration(rig_twin_t *t, uint16_t *x16, uint16_t *um);
 /* Fault injection: the pot's wiper disconnected (1) or reconnected (0). */
 void twin_set_sensor_open(rig_twin_t *t, int open);
-/* The pot's noiseless reading (1/16 ADC counts) at a rod position: a perfect reference for a calibration. */
-double twin_pot_clean_x16(const rig_twin_t *t, double rod_mm);
+/* The bring-up table with a perfect reference (plant_bringup_table): RIG_CAL_MAX_POINTS x16[] and um[]. */
+void twin_bringup_table(const rig_twin_t *t, uint16_t *x16, uint16_t *um);
 /* sizeof(twin_truth_t) and sizeof(plant_params_t), so the Python side can check its struct layouts. */
 size_t twin_sizeof_truth(void);
 size_t twin_sizeof_params(void);

@@ -100,7 +100,7 @@ def library() -> ctypes.CDLL:
                 "twin_calibration": (U8, [T, P(U16), P(U16)]),
                 "twin_eeprom_calibration": (U8, [T, P(U16), P(U16)]),
                 "twin_set_sensor_open": (None, [T, ctypes.c_int]),
-                "twin_pot_clean_x16": (ctypes.c_double, [T, ctypes.c_double]),
+                "twin_bringup_table": (None, [T, ctypes.POINTER(ctypes.c_uint16), ctypes.POINTER(ctypes.c_uint16)]),
                 "twin_sizeof_truth": (ctypes.c_size_t, []), "twin_sizeof_params": (ctypes.c_size_t, []),
             }
             for name, (res, args) in sig.items():
@@ -234,15 +234,14 @@ class FirmwareTwin:
         self._collect()
 
     def _install_calibration(self) -> None:
-        """What `rig actuator bringup` leaves in the EEPROM with a perfect reference: 12 points over the stroke
-        (0.5..49.5 mm), stored through the firmware's own SET_CALIBRATION. Its ACK is not the host's to see."""
+        """What `rig actuator bringup` leaves in the EEPROM with a perfect reference (the plant's own table, as
+        the simavr harness's), stored through the firmware's own SET_CALIBRATION. Its ACK is not the host's to see."""
         from rig.hardware._framing import encode_frame
         from rig.hardware._messages import pack
         from rig.hardware._protocol_codes import Command
-        points = [0.5 + 49.0 * i / (CAL_MAX_POINTS - 1) for i in range(CAL_MAX_POINTS)]
-        fields = []
-        for mm in points:
-            fields += [int(round(self._lib.twin_pot_clean_x16(self._h, mm))), int(round(mm * 1000))]
+        x16, um = (ctypes.c_uint16 * CAL_MAX_POINTS)(), (ctypes.c_uint16 * CAL_MAX_POINTS)()
+        self._lib.twin_bringup_table(self._h, x16, um)
+        fields = [v for pair in zip(x16, um) for v in pair]
         frame = encode_frame(Command.SET_CALIBRATION, 0, pack(Command.SET_CALIBRATION, CAL_MAX_POINTS, *fields))
         self._lib.twin_feed(self._h, frame, len(frame))
         self._lib.twin_poll(self._h)
