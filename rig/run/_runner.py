@@ -248,7 +248,7 @@ class Runner:
         status, reason = "complete", "profile finished"
         old_signals = self._install_signals()
         # Everything built so far (the libraries' objects: a few hundred thousand) out of the collector's sight
-        # for the run: a full collection of them took 67 ms at 60 fps, longer than the camera's 4 buffers last.
+        # for the run: a full collection of them took 67 ms at 60 fps, longer than a camera's 2-4 buffers last.
         gc.collect()
         gc.freeze()
         try:
