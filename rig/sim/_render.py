@@ -155,11 +155,10 @@ class LedSamples:
         t = np.asarray(t, float).ravel()
         if not len(self.times):
             return np.zeros(len(t), bool)
-        i = np.clip(np.searchsorted(self.times, t), 1, len(self.times) - 1) if len(self.times) > 1 \
-            else np.zeros(len(t), int)
-        if len(self.times) > 1:     # the nearest sample (the times asked for are the ones sampled)
-            i = np.where(np.abs(self.times[i - 1] - t) <= np.abs(self.times[i] - t), i - 1, i)
-        return self.states[i]
+        # the nearest sample (the times asked for are the ones sampled)
+        i = np.clip(np.searchsorted(self.times, t), 0, len(self.times) - 1)
+        before = np.maximum(i - 1, 0)
+        return self.states[np.where(np.abs(self.times[before] - t) <= np.abs(self.times[i] - t), before, i)]
 
 
 @dataclass
@@ -259,6 +258,7 @@ class Renderer:
         self._background = self._draw_static()
         self._noise_bank = self._make_noise_bank()
         self._blur_kernel = self._make_blur_kernel()
+        self._led_hits: dict = {}     # sync LED (position, diameter) -> its coverage (_led_rows)
 
     def recipe(self) -> dict:
         """The arguments that build this renderer again (a few kB to send to another process, not its tables)."""
@@ -558,7 +558,10 @@ class Renderer:
         """The sync LED's coverage and the times its rows are exposed: (hit, row x sample times, centre time,
         centre px), or None when it is out of view. Times are from the frame's reference instant (s)."""
         led = exposure.led
-        hit = self._disc_coverage(np.asarray(led.position_mm, float), led.diameter_mm / 2)
+        key = (tuple(led.position_mm), led.diameter_mm)   # the LED does not move: its coverage once
+        if key not in self._led_hits:
+            self._led_hits[key] = self._disc_coverage(np.asarray(led.position_mm, float), led.diameter_mm / 2)
+        hit = self._led_hits[key]
         if hit is None:
             return None
         (x0, y0, x1, y1), _ = hit

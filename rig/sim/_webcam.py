@@ -141,9 +141,6 @@ class Webcam:
                             led=self.led if led_on is not None else None, led_on=led_on)
         return Shot(exposure, bool(u_drop < s.drop_rate), s.latency_ms / 1000 + jitter)
 
-    def deliver(self, image: np.ndarray) -> bytes | None:
-        """What the camera sends of the rendered picture: see :func:`deliver`."""
-        return deliver(self.spec, image)
 
 
 def deliver(spec: WebcamSpec, image: np.ndarray) -> bytes | None:
