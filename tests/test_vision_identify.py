@@ -236,8 +236,9 @@ def test_a_tolerance_per_link():
     (150.0, {"J1": 0}),
 ])
 def test_across_a_missing_j2_only_a_range_names_j3(dist, want):
-    # J2 not seen: J3 is named by its distance from J1 alone, within [0.2 l2, l1 + l2 + tol1 + tol2]
-    assert ids_of(np.array([[0.0, 0.0], [dist, 0.0]]), bends=None) == want
+    # J2 not seen: J3 is named by its distance from J1 alone, within [0.2 l2, l1 + l2 + tol1 + tol2] (j1_tol under
+    # 0.2 l2 here: a blob within j1_tol of the prior is J1's place, never J3)
+    assert ids_of(np.array([[0.0, 0.0], [dist, 0.0]]), bends=None, j1_tol=3.0) == want
 
 
 def test_with_j1_missing_the_prior_stands_in_with_its_tolerance_added():
@@ -450,3 +451,35 @@ def test_proven_chain_gates_are_inclusive():
     for curve in (np.array([math.pi / 4, 1.2]), np.array([0.2, math.pi / 4])):
         assert proven_chain(bent, LENGTHS, tol4, (curve, np.array([0.0, 1.0]), 0.0), 1.0) == \
             {"J1": 0, "J2": 1, "J3": 2}
+
+
+def test_a_blob_at_the_locked_j1_is_j1_or_nothing():
+    # J1 is fixed to the stand and no other marker comes near it (J2 is l1 away, J3 and TIP over 40 mm on the
+    # default design). Uncalibrated, with the bend sense still unknown, a blob within j1_tol of the locked J1 was
+    # named J3, with a blob 20 mm (l3) away as TIP: two named markers cost less than one.
+    strict = dict(j1_prior=np.zeros(2), j1_tol=8.0, flexion_sign=None)
+    pts = np.array([[1.0, 0.5], 20.0 * unit(30.0)])
+    assert assign(pts, LENGTHS, TOL_MM, **strict) == {"J1": 0}
+    assert assign(pts[::-1], LENGTHS, TOL_MM, **strict) == {"J1": 1}
+    # from j1_tol out it may be another marker (the chain decides; at exactly j1_tol it could still be J1)
+    out = np.array([[8.0, 0.0], [8.0, 0.0] + 20.0 * unit(30.0)])
+    assert assign(out, LENGTHS, TOL_MM, **strict) == {"J3": 0, "TIP": 1}
+    # the same two blobs away from the locked J1 are named J3 and TIP as before
+    far = pts + np.array([0.0, 60.0])
+    assert assign(far, LENGTHS, TOL_MM, **strict) == {"J3": 0, "TIP": 1}
+
+
+def test_the_default_design_keeps_every_other_marker_clear_of_j1():
+    # the rule above holds only if no pose brings J2, J3 or the TIP within j1_tol of J1 (with room for the
+    # uncalibrated 12 % scale tolerance)
+    from rig.model import load_design
+    from rig.model._kinematics import assembly_range, forward
+    from rig.vision._config import MarkerConfig
+    design, cfg = load_design(), MarkerConfig()
+    lo, hi = assembly_range(design)
+    pose = forward(design, np.radians(np.arange(lo + 1e-6, hi, 0.1)), check=False)
+    for name in ("J2", "J3", "TIP"):
+        p = pose.points[name]
+        ok = np.all(np.isfinite(p), axis=1)
+        nearest = float(np.hypot(*(p[ok] - pose.points["J1"][ok]).T).min())
+        assert nearest * (1 - cfg.uncalibrated_tol) > 2 * cfg.j1_tol_mm, name

@@ -2,7 +2,9 @@
 
 Positions are compared in the plane (mm) when there is a calibration, otherwise in "pseudo-mm" (pixels divided by
 the marker's apparent scale, with a relative tolerance). The chain J1 → J2 → J3 → TIP must match the design's link
-lengths l1, l2, l3; J1 is fixed (near the plane origin when calibrated, near its locked position when tracking);
+lengths l1, l2, l3; J1 is fixed (near the plane origin when calibrated, near its locked position when tracking),
+and a blob within ``j1_tol`` of that place is J1 or no marker (J2 is l1 from J1, J3 and the TIP over 40 mm on the
+default design; ``tests/test_vision_identify.py`` checks that the design keeps them clear of it);
 the chain bends one way, and its relative joint angles (θ2−θ1, θ3−θ2) must lie near the design's curve of them;
 with a calibration each marker must also lie near the path the model sweeps for it (the caller's ``allowed``).
 A marker may be missing: it then costs a fixed penalty larger than any gated match, so a present marker is always
@@ -113,6 +115,8 @@ def _assign(points, lengths, tol, *, j1_prior, j1_tol, predicted, predict_tol, f
         for i in range(n):
             if i in used or (ok is not None and not ok[i]):
                 continue
+            if k > 0 and j1_prior is not None and float(np.hypot(*(points[i] - j1_prior))) < j1_tol:
+                continue     # J1's place (module docstring): J1's or nobody's
             if k == 0:
                 if j1_prior is not None:
                     r = float(np.hypot(*(points[i] - j1_prior)))
