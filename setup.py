@@ -1,10 +1,13 @@
 """Build hook (everything else is in pyproject.toml): ship the firmware sources inside the package as
-rig/_firmware, so `rig firmware sim` and `simavr://` work from an installed wheel (rig.hardware firmware_dir)."""
+rig/_firmware, so `rig firmware sim` and `simavr://` work from an installed wheel (rig.hardware firmware_dir); and
+build the partial JPEG decoder rig.hardware._jpegrows against the system's libjpeg-turbo (Debian: libjpeg-dev).
+It is optional: without the library's headers the build goes on without it, and tracked frames are then decoded
+whole (the same pixels, ~2x the CPU; `rig bench run` says which decoder ran)."""
 
 import shutil
 from pathlib import Path
 
-from setuptools import setup
+from setuptools import Extension, setup
 from setuptools.command.build_py import build_py
 
 FIRMWARE = Path(__file__).resolve().parent / "firmware"
@@ -26,4 +29,6 @@ class BuildPyWithFirmware(build_py):
 
 
 if __name__ == "__main__":   # setuptools' build backend runs this file as __main__
-    setup(cmdclass={"build_py": BuildPyWithFirmware})
+    setup(cmdclass={"build_py": BuildPyWithFirmware},
+          ext_modules=[Extension("rig.hardware._jpegrows", ["rig/hardware/_jpegrows.c"], libraries=["jpeg"],
+                                 optional=True)])

@@ -32,7 +32,7 @@ def _bare_decode_cpu_ms(frames: int = 30, quality: int = 90) -> tuple[float, flo
     """(JPEG decode, detect) CPU ms (thread_time) a 720p frame, nothing else: the MJPG run's irreducible work."""
     import cv2
 
-    from rig.hardware._camera import decode_jpeg
+    from rig.hardware._jpeg import decode_jpeg
     from rig.model import load_design
     from rig.sim._render import Renderer, RenderConditions, default_sim_calibration
     from rig.vision._detector import MarkerDetector

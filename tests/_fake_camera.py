@@ -9,7 +9,8 @@ import time
 import cv2
 import numpy as np
 
-from rig.hardware._camera import CameraFrame, CameraSource, decode_jpeg
+from rig.hardware._camera import CameraFrame, CameraSource
+from rig.hardware._jpeg import decode_jpeg
 from rig.hardware._v4l2 import Buffer
 
 
@@ -147,7 +148,7 @@ class JpegCamera(CameraSource):
             return None
         data = cv2.imencode(".jpg", frame.image, [cv2.IMWRITE_JPEG_QUALITY, self.quality])[1].tobytes()
         self.delivered.append(data)
-        return CameraFrame(image=decode_jpeg(data), t_s=frame.t_s, index=frame.index, dropped=frame.dropped,
+        return CameraFrame(image=None if self.lazy_jpeg else decode_jpeg(data), t_s=frame.t_s, index=frame.index, dropped=frame.dropped,
                            truth=frame.truth, encoded=data, fourcc="MJPG", sequence=frame.index, stamp="sim",
                            t_arrival_s=frame.t_s)
 

@@ -159,6 +159,7 @@ def test_an_mjpg_run_keeps_the_cameras_bytes_and_replays_to_the_same_angles(tmp_
     """Recorded as delivered (no re-encode), replayed through the real decoder path: the same angles."""
     from rig.analysis._redetect import redetect
     from rig.data import open_dataset
+    from rig.hardware._jpeg import partial_decoder
     from rig.run import run_experiment
 
     from _run_helpers import small_config
@@ -177,6 +178,11 @@ def test_an_mjpg_run_keeps_the_cameras_bytes_and_replays_to_the_same_angles(tmp_
         assert ds.read_encoded(k) == cams[0].delivered[k]
     assert list(ds.frames["sequence"]) == list(range(30)) and (ds.frames["stamp"] == "sim").all()
     assert ds.manifest["camera"]["stamp"] == "sim" and ds.manifest["summary"]["cpu_ms_p95"] > 0
+    # the loop decoded the JPEGs itself, the tracked ones only in their marker windows (when rig.hardware._jpegrows
+    # is built: CI checks it is); the replay below decodes each whole
+    s = ds.manifest["summary"]
+    assert s["jpeg_frames"] == 29 and s["jpeg_decoder"] == partial_decoder()   # (frame 0: the camera check's, whole)
+    assert s["jpeg_frames_decoded_in_part"] >= (25 if partial_decoder() == "rows" else 0)
     live = ds.frames[["theta1_deg", "theta2_deg", "theta3_deg"]].to_numpy(float)
     again, problems = redetect(out)
     replay = again[["theta1_deg", "theta2_deg", "theta3_deg"]].to_numpy(float)

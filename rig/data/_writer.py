@@ -259,12 +259,16 @@ class DatasetWriter:
                 pass
 
     # -- while running ---------------------------------------------------------------------------------------
+    def keeps_delivered(self, encoded: bytes | None, fourcc: str | None) -> bool:
+        """Whether a frame is written as the camera's own bytes (then ``add_frame`` needs no decoded image)."""
+        return self.frame_format == "camera" and encoded is not None and fourcc == "MJPG"
+
     def add_frame(self, row: dict, image: np.ndarray | None, encoded: bytes | None = None,
                   fourcc: str | None = None) -> None:
         """Queue the frame image for writing (off this thread) and buffer its table row. With frame format
         ``camera`` and the camera's own JPEG (``encoded``, ``fourcc`` MJPG) the bytes are written as they came."""
         self._check_open()
-        keep = self.frame_format == "camera" and encoded is not None and fourcc == "MJPG"
+        keep = self.keeps_delivered(encoded, fourcc)
         if image is not None or keep:
             rel = f"{FRAMES_DIR}/{int(row['frame']):06d}{'.jpg' if keep else self._ext}"
             row = {**row, "image": rel}

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from rig.errors import DeviceUnavailable, VisionError
+from rig.hardware._jpeg import decode_jpeg
 
 
 @dataclass
@@ -33,10 +34,11 @@ class CameraFrame:
     (the kernel's buffer time stamp, corrected by half the exposure), ``sim`` (a twin's own model of it) or
     ``arrival`` (host time on arrival: the fallback, late by the camera's latency). ``encoded`` holds the bytes the
     camera delivered (``fourcc`` ``MJPG``: one JPEG) when it sends compressed frames, so a recording keeps exactly
-    what the live detector saw; ``image`` is always the decoded BGR picture.
+    what the live detector saw; ``image`` is the decoded BGR picture, or None for an MJPG frame of a source with
+    ``lazy_jpeg`` set (the experiment loop then decodes only where it looks: rig.hardware._jpeg.JpegPixels).
     """
 
-    image: np.ndarray
+    image: np.ndarray | None
     t_s: float
     index: int
     dropped: int = 0                            # frames lost just before this one (sequence or time-stamp gap)
@@ -56,6 +58,7 @@ class CameraSource:
 
     source = "camera://"
     live = True   # a live camera: frames come at its pace; the end of frames is a failure, not the end of a run
+    lazy_jpeg = False   # deliver MJPG frames undecoded (image None, encoded set): the reader decodes what it needs
 
     def read(self) -> CameraFrame | None:
         raise NotImplementedError
@@ -135,16 +138,6 @@ def check_mode(report: dict, asked: dict, source: str) -> None:
                                 "(see `rig camera info`; change [camera], or set camera.allow_mismatch = true)")
     for p in problems:
         print(f"rig: warning: {source}: {p} (camera.allow_mismatch = true)", file=sys.stderr, flush=True)
-
-
-def decode_jpeg(data, source: str = "camera") -> np.ndarray:
-    """A camera's JPEG as a BGR picture: libjpeg-turbo through simplejpeg (the same pixels as ``cv2.imdecode``,
-    whose wrapper costs ~1.7x the time at 720p); a truncated or corrupt frame is a :class:`VisionError`."""
-    import simplejpeg
-    try:
-        return simplejpeg.decode_jpeg(bytes(data), colorspace="BGR")
-    except ValueError as exc:
-        raise VisionError(f"{source}: a frame is not a decodable JPEG ({len(data)} bytes): {exc}") from None
 
 
 class FrameTracker:
@@ -312,7 +305,7 @@ class OpenCVCamera(CameraSource):
         fourcc = "BGR3"
         if self._raw and (image.ndim == 1 or image.shape[0] == 1):   # the camera's JPEG, untouched
             encoded = image.reshape(-1).tobytes()
-            image = decode_jpeg(encoded, self.source)
+            image = None if self.lazy_jpeg else decode_jpeg(encoded, self.source)
             fourcc = "MJPG"
         ms = self._cap.get(cv2.CAP_PROP_POS_MSEC)
         driver_t = ms / 1000.0 if ms and ms > 0 else None

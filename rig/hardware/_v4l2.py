@@ -27,7 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from rig.errors import DeviceUnavailable, VisionError
-from rig.hardware._camera import CameraFrame, CameraSource, FrameTracker, camera_request, check_mode, decode_jpeg
+from rig.hardware._camera import CameraFrame, CameraSource, FrameTracker, camera_request, check_mode
+from rig.hardware._jpeg import decode_jpeg
 
 EXPOSURE_MANUAL = 1     # V4L2_EXPOSURE_MANUAL in the exposure_auto menu
 
@@ -141,12 +142,12 @@ class V4L2Camera(CameraSource):
         self._index += 1
         return frame
 
-    def _decode(self, data) -> tuple[np.ndarray, bytes | None]:
+    def _decode(self, data) -> tuple[np.ndarray | None, bytes | None]:
         import cv2
         w, h = self._size
         if self._fourcc == "MJPG":
             data = bytes(data)
-            return decode_jpeg(data, self.source), data
+            return (None if self.lazy_jpeg else decode_jpeg(data, self.source)), data
         arr = np.frombuffer(data, np.uint8)
         if self._fourcc == "YUYV" and arr.size >= w * h * 2:
             return cv2.cvtColor(arr[:w * h * 2].reshape(h, w, 2), cv2.COLOR_YUV2BGR_YUYV), None

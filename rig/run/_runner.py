@@ -32,6 +32,7 @@ from rig.data._rerun import LINKAGE_MM, LINKAGE_PX, MEASURED_COLOR, MODEL_COLOR,
 from rig.errors import ActuatorFault, DatasetError, DeviceTimeout, RigError
 from rig.hardware._clock import utc_offset
 from rig.hardware._grabber import Grabber
+from rig.hardware._jpeg import JpegPixels, decode_jpeg, partial_decoder
 from rig.hardware._messages import POSITION_AGE_S
 from rig.run._compare import model_angles_deg, model_pose, percent_errors, run_summary
 from rig.hardware._protocol_codes import Event
@@ -163,6 +164,7 @@ class Runner:
         self._summary_rows: list[tuple] = []
         self.processing_s: list[float] = []   # wall time to detect, compare, record and log each frame
         self.cpu_s: dict[int, float] = {}      # frame -> loop-thread CPU: read/decode, align, detect, record, log
+        self.jpeg_frames = self.jpeg_frames_in_part = 0     # MJPG frames decoded in the loop; of them, only in part
         self._stamps: dict[str, int] = {}
         a = config["actuator"]
         self.duty = DutyBudget(a["rated_duty"], a["duty_window_s"])
@@ -226,6 +228,8 @@ class Runner:
         return report
 
     def run(self, plan) -> RunResult:
+        if hasattr(self.camera, "lazy_jpeg"):   # MJPG frames are decoded in the loop, where the detector looks
+            self.camera.lazy_jpeg = True
         if getattr(self.camera, "live", False) and getattr(self.clock, "source", "") != "virtual":
             # frames are taken off the camera by a thread of their own as they come: the loop's pauses cost none
             got = (getattr(self.camera, "report", None) or {}).get("got") or {}
@@ -349,6 +353,8 @@ class Runner:
         frame = self.camera.read()
         if frame is None:
             return                   # no frame at all: the run fails on that in its loop, with that reason
+        if frame.image is None:     # an undecoded MJPG frame (lazy_jpeg): this check needs all of it
+            frame.image = decode_jpeg(frame.encoded, getattr(self.camera, "source", "camera"))
         report = check_plane(frame.image, cal, self.design, max_shift_mm=float(chk["max_shift_mm"]),
                              max_theta_deg=float(chk["max_theta_deg"]))
         self.writer.update_manifest(camera_check=report)
@@ -562,8 +568,19 @@ class Runner:
         slope = (ps[-1] - ps[-2]) / dt if dt > 0 else 0.0
         return float(ps[-1] + slope * min(t - ts[-1], 0.05))
 
+    def _pixels(self, frame):
+        """The frame's picture, or for an undecoded MJPG frame its JPEG, decoded only where the detector and the
+        sync-LED probe look (rig.hardware._jpeg.JpegPixels)."""
+        if frame.image is not None:
+            return frame.image
+        probe = self.led_probe
+        return JpegPixels(frame.encoded, getattr(self.camera, "source", "camera"),
+                          keep=[probe.mask[0]] if probe is not None and probe.in_view else ())
+
     def _record_frame(self, frame, t_rel: float, phase: str, cycle: int, cmd_mm: float) -> None:
-        det = self.detector.detect(frame.image, t_s=frame.t_s)
+        pixels = self._pixels(frame)
+        det = self.detector.detect(pixels, t_s=frame.t_s)
+        seen = pixels.windows(()) if isinstance(pixels, JpegPixels) else pixels    # (the LED's box is exact in it)
         th = [math.nan if v is None else float(v) for v in det.theta_deg]
         if self.led_probe is not None:
             self._live_sync(t_rel)
@@ -571,7 +588,7 @@ class Runner:
         stroke = self._stroke_at(t_stroke)
         m1, m2, m3, mflags = model_angles_deg(self.design, self.geometry, stroke, th[0])
         flags = list(det.flags) + mflags
-        led_level, led_row = self.led_probe.measure(frame.image) if self.led_probe is not None else (math.nan,) * 2
+        led_level, led_row = self.led_probe.measure(seen) if self.led_probe is not None else (math.nan,) * 2
         if self.led_probe is not None and not math.isfinite(led_level):
             flags.append(LED_OUT_OF_VIEW)
         exposure_s = frame.exposure_s if getattr(frame, "exposure_s", None) else math.nan
@@ -590,7 +607,12 @@ class Runner:
         row.update(truth_theta1_deg=tt[0], truth_theta2_deg=tt[1], truth_theta3_deg=tt[2],
                    truth_stroke_mm=truth.get("stroke_mm", math.nan),
                    truth_t_exposure_s=truth.get("t_mid_exposure_s", math.nan + self.t0) - self.t0)
-        self.writer.add_frame(row, frame.image, frame.encoded, frame.fourcc)
+        image = pixels.full() if isinstance(pixels, JpegPixels) and not self.writer.keeps_delivered(
+            frame.encoded, frame.fourcc) else frame.image
+        self.writer.add_frame(row, image, frame.encoded, frame.fourcc)
+        if isinstance(pixels, JpegPixels):
+            self.jpeg_frames += 1
+            self.jpeg_frames_in_part += not pixels.whole
         self._stamps[frame.stamp] = self._stamps.get(frame.stamp, 0) + 1
         self._summary_rows.append(tuple(row[c] for c in _SUMMARY_COLUMNS))
         self._sync_frames.append((t_rel, led_level, led_row, exposure_s))
@@ -790,6 +812,9 @@ class Runner:
                 # everything the process spent (Rerun's encoder and its own threads, table writes, ...) but the
                 # simulated camera's threads, a frame on average
                 summary["process_cpu_ms_per_frame"] = 1000 * self._process_cpu_s / self.frames
+        if self.jpeg_frames:   # how the camera's JPEGs were decoded: in part (tracked windows only) or whole
+            summary.update(jpeg_decoder=partial_decoder(), jpeg_frames_decoded_in_part=self.jpeg_frames_in_part,
+                           jpeg_frames=self.jpeg_frames)
         causes = getattr(self.camera, "drop_causes", None)
         if causes:   # the simulated camera says whose the lost exposures were (rig's reader, or the twin itself)
             summary["camera_drop_causes"] = dict(causes)

@@ -31,7 +31,8 @@ from collections import Counter, deque
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 
 from rig.errors import DeviceUnavailable
-from rig.hardware._camera import CameraFrame, CameraSource, decode_jpeg
+from rig.hardware._camera import CameraFrame, CameraSource
+from rig.hardware._jpeg import decode_jpeg
 from rig.hardware._clock import VirtualClock
 from rig.sim._render import LedSamples
 from rig.sim._webcam import deliver
@@ -237,7 +238,7 @@ class SimCamera(CameraSource):
         dropped = sum(lost.values())
         for cause, n in lost.items():
             self.drop_causes[cause] += n
-        if image is None:    # the reader decodes the camera's bytes, as from a real MJPG camera
+        if image is None and not self.lazy_jpeg:   # the reader decodes the camera's bytes, as a real MJPG camera's
             image = decode_jpeg(data, self.source)
         truth.update(markers_px=frame.markers_px, visible=frame.visible)
         if shot is None:

@@ -128,8 +128,9 @@ class MarkerDetector:
         self._sign = None
 
     # -- public ------------------------------------------------------------------------------------------------
-    def detect(self, image: np.ndarray, t_s: float | None = None) -> Detection:
-        """Named markers and angles of one BGR frame (uint8, H x W x 3); ``t_s``: its time (s), for the
+    def detect(self, image, t_s: float | None = None) -> Detection:
+        """Named markers and angles of one BGR frame (uint8, H x W x 3), or of a frame decoded on demand
+        (rig.hardware._jpeg.JpegPixels: only the tracked windows are decoded); ``t_s``: its time (s), for the
         rolling-shutter correction (module docstring)."""
         self._check_image(image)
         self._t_s = None if t_s is None else float(t_s)
@@ -138,6 +139,8 @@ class MarkerDetector:
             hit = self._tracked(image)
             if hit is not None:
                 return self._finish(hit[0], tracked=True, candidates=4, raw_plane=hit[1])
+        if not isinstance(image, np.ndarray):
+            image = image.full()
         blobs = find_blobs(image, self.config, self._axis)
         self._unanchored = False
         found = self._identify(blobs)
@@ -145,7 +148,9 @@ class MarkerDetector:
 
     # -- steps -------------------------------------------------------------------------------------------------
     def _check_image(self, image) -> None:
-        if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+        lazy = not isinstance(image, np.ndarray) and callable(getattr(image, "windows", None))
+        if not (isinstance(image, np.ndarray) or lazy) or image.dtype != np.uint8 or image.ndim != 3 \
+                or image.shape[2] != 3:
             got = getattr(image, "shape", type(image).__name__)
             raise VisionError(f"expected an 8-bit BGR image (H x W x 3), got {got}; convert it before detection")
         if min(image.shape[:2]) < 16:   # nothing to find, and the decimation step would make it empty
@@ -240,10 +245,10 @@ class MarkerDetector:
         proj = self.calibration.plane_to_pixel((plane_pts[:, None, :] + offs[None]).reshape(-1, 2)).reshape(-1, 4, 2)
         return 0.5 * (np.hypot(*(proj[:, 0] - proj[:, 1]).T) + np.hypot(*(proj[:, 2] - proj[:, 3]).T))
 
-    def _tracked(self, image: np.ndarray) -> tuple[dict[str, Blob], np.ndarray] | None:
+    def _tracked(self, image) -> tuple[dict[str, Blob], np.ndarray] | None:
         cfg, tr = self.config, self._track
         h, w = image.shape[:2]
-        found = {}
+        wins = []
         for name in NAMES:
             pred = tr.pos[name] + tr.vel[name]
             speed = float(np.hypot(*tr.vel[name]))
@@ -252,7 +257,12 @@ class MarkerDetector:
             x1, y1 = int(pred[0] + half) + 2, int(pred[1] + half) + 2
             if x0 < 0 or y0 < 0 or x1 > w or y1 > h:
                 return None
-            b = refine_blob(image, (x0, y0, x1, y1), cfg, self._axis, near=(pred[0], pred[1]))
+            wins.append((name, (x0, y0, x1, y1), pred, half))
+        if not isinstance(image, np.ndarray):     # decoded on demand: only these windows
+            image = image.windows([win for _, win, _, _ in wins])
+        found = {}
+        for name, win, pred, half in wins:
+            b = refine_blob(image, win, cfg, self._axis, near=(pred[0], pred[1]))
             if b is None or np.hypot(b.x - pred[0], b.y - pred[1]) > half:
                 return None
             found[name] = b
