@@ -9,8 +9,9 @@
 3. Dataset size per frame; θ2/θ3 max % error of the default sim run (the fast one, default configuration).
 4. The webcam twin's MJPG frames (quality ``jpeg_quality``, recorded as delivered), real time, without and with
    one extra CPU-bound process (``python -c 'while 1: pass'``): rig's own CPU a frame (``thread_time`` of the
-   loop thread — align, detect, compare, record, log — plus the grabber thread's read of the frame — dequeue, JPEG
-   decode — and its file write; the twin's rendering and JPEG encoding run in processes of its own and are
+   loop thread — JPEG decode (of the tracked windows only, ``jpeg_decoder`` rows), align, detect, compare, record,
+   log — plus the grabber thread's read of the frame (dequeue) and its file write; the twin's rendering and JPEG
+   encoding run in processes of its own and are
    excluded), median and p95 against the 4 ms target, drops (the twin's simulated USB losses off), split by whose
    they were: rig's reader leaving no free buffer (``dropped_by_rig``) or the twin's own capture thread and
    renderers falling behind (``dropped_by_the_twin``: the simulator starved, which a real camera's exposures do
@@ -97,6 +98,8 @@ def _mjpg_run(cfg, out: Path, seconds: float, quality: int, busy: bool) -> dict:
            if causes else None, "drop_causes": causes or None,
            "cpu_ms_median": s.get("cpu_ms_median"), "cpu_ms_p95": s.get("cpu_ms_p95"), "cpu_target_ms": 4.0,
            "process_cpu_ms_per_frame": s.get("process_cpu_ms_per_frame"),
+           # rows: the tracked frames' JPEGs decoded only in their marker windows (rig.hardware._jpegrows built)
+           "jpeg_decoder": s.get("jpeg_decoder"), "jpeg_frames_decoded_in_part": s.get("jpeg_frames_decoded_in_part"),
            "wall_ms_p95": s.get("processing_ms_p95"),
            "image_mb_per_frame": sum(p.stat().st_size for p in images) / max(len(images), 1) / 1e6,
            "image_format": sorted({p.suffix for p in images}), "size_target_mb": 0.35,
