@@ -1,4 +1,5 @@
-"""Blue blobs: a coarse full-frame search, and the subpixel centroid of one blob inside a small window.
+"""Blue blobs: a coarse full-frame search, and the subpixel centroid of one blob inside each of a few small windows
+(the windows of one call are refined together, on a mosaic of their pixels: the same values, fewer OpenCV calls).
 
 The centroid is the moment of a weight that is *linear in the marker's coverage* of each pixel: the pixel colour
 projected on the marker's chroma axis (grey removed), rescaled so that the surroundings read 0 and the marker 1.
@@ -85,29 +86,69 @@ def coarse_windows(image: np.ndarray, cfg: MarkerConfig) -> list[tuple[tuple[int
 def refine_blob(image: np.ndarray, window: tuple[int, int, int, int], cfg: MarkerConfig, axis: np.ndarray,
                 near: tuple[float, float] | None = None) -> Blob | None:
     """The marker blob in ``window`` (the one nearest ``near``, else the largest), or None if none passes."""
-    x0, y0, x1, y1 = window
-    roi = image[y0:y1, x0:x1]
-    if roi.shape[0] < 4 or roi.shape[1] < 4:
-        return None
-    mask = _hsv_mask(roi, cfg)
+    return refine_blobs(image, [(window, near)], cfg, axis)[0]
+
+
+def refine_blobs(image: np.ndarray, requests: list[tuple[tuple[int, int, int, int], tuple[float, float] | None]],
+                 cfg: MarkerConfig, axis: np.ndarray) -> list[Blob | None]:
+    """:func:`refine_blob` of each ``(window, near)``, bit for bit, with the OpenCV work done once on a mosaic.
+
+    The windows' pixels sit side by side in one image, one zero column apart (padded with zeros below the shorter
+    ones), so each OpenCV call is made once instead of once a window. That changes no value: a zero column keeps
+    8-connected components apart; a chosen component lies >= 3 px inside its tile (the edge check), so its
+    support, ring and holes (dilations by 3 px at most) stay in its tile, and the tile's border, like the gaps,
+    is background to the erosions and the outside's flood fill. Per tile: the choice of component, the levels,
+    the weight and its moments.
+    """
+    out: list[Blob | None] = [None] * len(requests)
+    tiles = []                                   # (request index, window origin, roi, mosaic column)
+    width = 0
+    for i, ((x0, y0, x1, y1), _) in enumerate(requests):
+        roi = image[y0:y1, x0:x1]
+        if roi.shape[0] >= 4 and roi.shape[1] >= 4:
+            tiles.append((i, x0, y0, roi, width))
+            width += roi.shape[1] + 1
+    if not tiles:
+        return out
+    mosaic = np.zeros((max(t[3].shape[0] for t in tiles), width - 1, 3), np.uint8)
+    for _, _, _, roi, ox in tiles:
+        mosaic[:roi.shape[0], ox:ox + roi.shape[1]] = roi
+    mask = _hsv_mask(mosaic, cfg)
+    for _, _, _, roi, ox in tiles:              # black may pass the thresholds: gaps and padding are background
+        mask[roi.shape[0]:, ox:ox + roi.shape[1]] = 0
+        mask[:, ox + roi.shape[1]:ox + roi.shape[1] + 1] = 0
     n, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    if n < 2:
-        return None
-    if near is not None:
-        d = np.hypot(cents[1:, 0] + x0 - near[0], cents[1:, 1] + y0 - near[1])
-        k = int(np.argmin(d)) + 1
-    else:
-        k = int(np.argmax(stats[1:, cv2.CC_STAT_AREA])) + 1
-    bx, by, bw, bh, area = (int(v) for v in stats[k])
-    diameter = 0.5 * (bw + bh)
-    aspect = max(bw, bh) / max(1, min(bw, bh))
-    fill = area / (np.pi / 4 * bw * bh)
-    if not (cfg.min_diameter_px <= diameter <= cfg.max_diameter_px) or aspect > cfg.max_aspect or fill < cfg.min_fill:
-        return None
-    # The ring used for the background level must fit in the window; otherwise let the caller widen it.
-    if bx < 3 or by < 3 or bx + bw > roi.shape[1] - 3 or by + bh > roi.shape[0] - 3:
-        return None
-    comp = (labels == k).astype(np.uint8)
+    tile_of = np.searchsorted([t[4] for t in tiles], stats[1:, cv2.CC_STAT_LEFT], side="right") - 1
+    chosen = []                                  # (tile, label, diameter, aspect)
+    for j, (i, x0, y0, roi, ox) in enumerate(tiles):
+        ks = np.flatnonzero(tile_of == j) + 1    # this tile's labels, in the order a call on the roi gives them
+        if not len(ks):
+            continue
+        near = requests[i][1]
+        if near is not None:
+            area = stats[ks, cv2.CC_STAT_AREA].astype(np.float64)
+            # The roi's own centroid: OpenCV divides the integer sum of x by the area; recover that sum exactly.
+            cx = (np.rint(cents[ks, 0] * area) - ox * area) / area
+            k = int(ks[np.argmin(np.hypot(cx + x0 - near[0], cents[ks, 1] + y0 - near[1]))])
+        else:
+            k = int(ks[np.argmax(stats[ks, cv2.CC_STAT_AREA])])
+        bx, by, bw, bh, area = (int(v) for v in stats[k])
+        bx -= ox
+        diameter = 0.5 * (bw + bh)
+        aspect = max(bw, bh) / max(1, min(bw, bh))
+        fill = area / (np.pi / 4 * bw * bh)
+        if not (cfg.min_diameter_px <= diameter <= cfg.max_diameter_px) or aspect > cfg.max_aspect \
+                or fill < cfg.min_fill:
+            continue
+        # The ring used for the background level must fit in the window; otherwise let the caller widen it.
+        if bx < 3 or by < 3 or bx + bw > roi.shape[1] - 3 or by + bh > roi.shape[0] - 3:
+            continue
+        chosen.append((j, k, diameter, aspect))
+    if not chosen:
+        return out
+    lut = np.zeros(n, np.uint8)
+    lut[[k for _, k, _, _ in chosen]] = 1
+    comp = lut[labels]
     support = cv2.dilate(comp, _K3)                       # every partly covered pixel
     outer = cv2.dilate(support, _K3, iterations=2)
     ring = cv2.subtract(outer, support)
@@ -118,28 +159,34 @@ def refine_blob(image: np.ndarray, window: tuple[int, int, int, int], cfg: Marke
     if cv2.countNonZero(holes):
         spot = cv2.bitwise_or(cv2.bitwise_and(cv2.dilate(holes, _K3, iterations=2), cv2.erode(filled, _K3)), holes)
         core = cv2.subtract(core, spot)
-    if not cv2.countNonZero(core):
-        core = comp
-    c = cv2.transform(roi.astype(np.float32), axis.reshape(1, 3))      # chroma of every pixel
-    c_bg = median(c[ring > 0])   # the median: a ring partly off the link (TIP) reads the link
-    c_fg = cv2.mean(c, core)[0]
-    contrast = c_fg - c_bg
-    if contrast <= 1e-3:
-        return None
-    wgt = np.zeros_like(c)
-    cv2.subtract(c, c_bg, dst=wgt, mask=support)          # (c - c_bg) on the support, 0 elsewhere
-    n_hl = 0
-    if spot is not None:
-        wgt[spot > 0] = np.maximum(wgt[spot > 0], contrast)
-        n_hl = int(cv2.countNonZero(spot))
-    m = cv2.moments(wgt)
-    if m["m00"] <= 0:
-        return None
-    cx = m["m10"] / m["m00"] + x0
-    cy = m["m01"] / m["m00"] + y0
-    total = m["m00"] / contrast
-    cov = (m["mu20"] / m["m00"] - 1 / 12, m["mu11"] / m["m00"], m["mu02"] / m["m00"] - 1 / 12)
-    return Blob(cx, cy, float(diameter), float(aspect), contrast, total, cov, n_hl)
+    c = cv2.transform(mosaic.astype(np.float32), axis.reshape(1, 3))      # chroma of every pixel
+    for j, k, diameter, aspect in chosen:
+        i, x0, y0, roi, ox = tiles[j]
+        t = np.s_[:roi.shape[0], ox:ox + roi.shape[1]]
+        ct, core_t = c[t], core[t]
+        if not cv2.countNonZero(core_t):
+            core_t = comp[t]
+        c_bg = median(ct[ring[t] > 0])   # the median: a ring partly off the link (TIP) reads the link
+        c_fg = cv2.mean(ct, core_t)[0]
+        contrast = c_fg - c_bg
+        if contrast <= 1e-3:
+            continue
+        wgt = np.zeros(ct.shape, np.float32)
+        cv2.subtract(ct, c_bg, dst=wgt, mask=support[t])          # (c - c_bg) on the support, 0 elsewhere
+        n_hl = 0
+        if spot is not None:            # zero in a tile without holes: another tile's stays in that tile
+            spot_t = spot[t]
+            wgt[spot_t > 0] = np.maximum(wgt[spot_t > 0], contrast)
+            n_hl = int(cv2.countNonZero(spot_t))
+        m = cv2.moments(wgt)
+        if m["m00"] <= 0:
+            continue
+        cx = m["m10"] / m["m00"] + x0
+        cy = m["m01"] / m["m00"] + y0
+        total = m["m00"] / contrast
+        cov = (m["mu20"] / m["m00"] - 1 / 12, m["mu11"] / m["m00"], m["mu02"] / m["m00"] - 1 / 12)
+        out[i] = Blob(cx, cy, float(diameter), float(aspect), contrast, total, cov, n_hl)
+    return out
 
 
 def _fill_holes(mask: np.ndarray) -> np.ndarray:
