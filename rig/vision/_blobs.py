@@ -16,6 +16,7 @@ second moments (px², the pixel box removed), from which the detector takes the 
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass
 
 import cv2
@@ -118,21 +119,26 @@ def refine_blobs(image: np.ndarray, requests: list[tuple[tuple[int, int, int, in
         mask[roi.shape[0]:, ox:ox + roi.shape[1]] = 0
         mask[:, ox + roi.shape[1]:ox + roi.shape[1] + 1] = 0
     n, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    tile_of = np.searchsorted([t[4] for t in tiles], stats[1:, cv2.CC_STAT_LEFT], side="right") - 1
+    st = stats.tolist()
+    starts = [t[4] for t in tiles]
+    labels_of = [[] for _ in tiles]              # each tile's labels, in the order a call on its roi gives them
+    for k in range(1, n):
+        labels_of[bisect.bisect_right(starts, st[k][cv2.CC_STAT_LEFT]) - 1].append(k)
     chosen = []                                  # (tile, label, diameter, aspect)
     for j, (i, x0, y0, roi, ox) in enumerate(tiles):
-        ks = np.flatnonzero(tile_of == j) + 1    # this tile's labels, in the order a call on the roi gives them
-        if not len(ks):
+        ks, near = labels_of[j], requests[i][1]
+        if not ks:
             continue
-        near = requests[i][1]
-        if near is not None:
+        if len(ks) == 1:
+            k = ks[0]
+        elif near is not None:
             area = stats[ks, cv2.CC_STAT_AREA].astype(np.float64)
-            # The roi's own centroid: OpenCV divides the integer sum of x by the area; recover that sum exactly.
+            # The roi's own centroids: OpenCV divides the integer sum of x by the area; recover that sum exactly.
             cx = (np.rint(cents[ks, 0] * area) - ox * area) / area
-            k = int(ks[np.argmin(np.hypot(cx + x0 - near[0], cents[ks, 1] + y0 - near[1]))])
+            k = ks[int(np.argmin(np.hypot(cx + x0 - near[0], cents[ks, 1] + y0 - near[1])))]
         else:
-            k = int(ks[np.argmax(stats[ks, cv2.CC_STAT_AREA])])
-        bx, by, bw, bh, area = (int(v) for v in stats[k])
+            k = max(ks, key=lambda k: st[k][cv2.CC_STAT_AREA])       # the first of the largest, as np.argmax
+        bx, by, bw, bh, area = st[k]
         bx -= ox
         diameter = 0.5 * (bw + bh)
         aspect = max(bw, bh) / max(1, min(bw, bh))
@@ -148,7 +154,7 @@ def refine_blobs(image: np.ndarray, requests: list[tuple[tuple[int, int, int, in
         return out
     lut = np.zeros(n, np.uint8)
     lut[[k for _, k, _, _ in chosen]] = 1
-    comp = lut[labels]
+    comp = lut.take(labels)                      # the chosen components (take: a third of lut[labels]'s time)
     support = cv2.dilate(comp, _K3)                       # every partly covered pixel
     outer = cv2.dilate(support, _K3, iterations=2)
     ring = cv2.subtract(outer, support)
@@ -192,10 +198,9 @@ def refine_blobs(image: np.ndarray, requests: list[tuple[tuple[int, int, int, in
 def _fill_holes(mask: np.ndarray) -> np.ndarray:
     """``mask`` (0/1 uint8) with every hole it encloses filled (flood fill of the outside from a padded border)."""
     h, w = mask.shape
-    pad = np.zeros((h + 2, w + 2), np.uint8)
-    pad[1:-1, 1:-1] = mask
-    flood = pad.copy()
-    cv2.floodFill(flood, np.zeros((h + 4, w + 4), np.uint8), (0, 0), 1, flags=8)
+    flood = np.zeros((h + 2, w + 2), np.uint8)
+    flood[1:-1, 1:-1] = mask
+    cv2.floodFill(flood, None, (0, 0), 1, flags=8)
     outside_or_mask = flood[1:-1, 1:-1]
     # flood holds 1 on the outside and on the mask; the holes stay 0
     return (mask | (outside_or_mask == 0)).astype(np.uint8)
