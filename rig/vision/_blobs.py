@@ -209,15 +209,18 @@ def _fill_holes(mask: np.ndarray) -> np.ndarray:
 def find_blobs(image: np.ndarray, cfg: MarkerConfig, axis: np.ndarray | None = None) -> list[Blob]:
     """Every marker-like blob of the frame (full-frame search)."""
     axis = cfg.chroma_axis() if axis is None else axis
-    blobs = []
-    for win, centre in coarse_windows(image, cfg):
-        # near=centre: a window may also hold part of a neighbour; refine the component it was made for.
-        b = refine_blob(image, win, cfg, axis, near=centre)
-        if b is None:        # the blob touched the window edge: try once with a wider window
-            x0, y0, x1, y1 = win
-            m = 8
-            b = refine_blob(image, (max(0, x0 - m), max(0, y0 - m), min(image.shape[1], x1 + m),
-                                    min(image.shape[0], y1 + m)), cfg, axis, near=centre)
-        if b is not None and not any(abs(b.x - o.x) < 1 and abs(b.y - o.y) < 1 for o in blobs):
-            blobs.append(b)
-    return blobs
+    h, w = image.shape[:2]
+    # near=centre: a window may also hold part of a neighbour; refine the component it was made for.
+    requests = coarse_windows(image, cfg)
+    blobs = refine_blobs(image, requests, cfg, axis)
+    m = 8            # a blob that touched its window's edge: try once with a wider window
+    retry = [k for k, b in enumerate(blobs) if b is None]
+    wider = [((max(0, x0 - m), max(0, y0 - m), min(w, x1 + m), min(h, y1 + m)), centre)
+             for (x0, y0, x1, y1), centre in (requests[k] for k in retry)]
+    for k, b in zip(retry, refine_blobs(image, wider, cfg, axis)):
+        blobs[k] = b
+    out = []
+    for b in blobs:
+        if b is not None and not any(abs(b.x - o.x) < 1 and abs(b.y - o.y) < 1 for o in out):
+            out.append(b)
+    return out
