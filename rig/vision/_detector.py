@@ -32,7 +32,7 @@ import numpy as np
 from rig.errors import VisionError
 from rig.model._design import Design, load_design
 from rig.model._kinematics import joint_angles_from_points
-from rig.vision._blobs import Blob, find_blobs, median, refine_blob
+from rig.vision._blobs import Blob, find_blobs, median, refine_blobs
 from rig.calibration._file import Calibration
 from rig.vision._config import MarkerConfig
 from rig.vision._identify import NAMES, assign, proven_chain
@@ -243,7 +243,7 @@ class MarkerDetector:
     def _tracked(self, image: np.ndarray) -> tuple[dict[str, Blob], np.ndarray] | None:
         cfg, tr = self.config, self._track
         h, w = image.shape[:2]
-        found = {}
+        preds, halves, requests = [], [], []
         for name in NAMES:
             pred = tr.pos[name] + tr.vel[name]
             speed = float(np.hypot(*tr.vel[name]))
@@ -252,7 +252,11 @@ class MarkerDetector:
             x1, y1 = int(pred[0] + half) + 2, int(pred[1] + half) + 2
             if x0 < 0 or y0 < 0 or x1 > w or y1 > h:
                 return None
-            b = refine_blob(image, (x0, y0, x1, y1), cfg, self._axis, near=(pred[0], pred[1]))
+            preds.append(pred)
+            halves.append(half)
+            requests.append(((x0, y0, x1, y1), (pred[0], pred[1])))
+        found = {}
+        for name, pred, half, b in zip(NAMES, preds, halves, refine_blobs(image, requests, cfg, self._axis)):
             if b is None or np.hypot(b.x - pred[0], b.y - pred[1]) > half:
                 return None
             found[name] = b
