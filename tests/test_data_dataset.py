@@ -199,6 +199,21 @@ def test_the_rerun_recording_holds_the_rig_entity_paths(tmp_path):
             "/rig/actuator/position", "/rig/events"} <= paths
 
 
+def test_the_flushs_own_columns_equal_the_sdks_conversion():
+    # flush_series builds the time and line-strip columns itself (the SDK's element-by-element conversion was most
+    # of a flush's CPU): the same Arrow values, times rounded to the ns as set_time rounds them
+    import rerun as rr
+
+    from rig.data._rerun import _strips_column, duration_column
+    times = [0.0, 1 / 60, 12.345678912345, 0.5e-9, 1.5e-9, 2.5e-9, 599.99999999951]
+    assert duration_column("time", times).times.equals(rr.TimeColumn("time", duration=times).times)
+    rng = np.random.default_rng(1)
+    for batch, dim in ((rr.components.LineStrip2DBatch, 2), (rr.components.LineStrip3DBatch, 3)):
+        for lengths in ((2,), (4, 2, 2), (5, 3), ()):
+            strips = [rng.normal(size=(n, dim)).astype(np.float32) for n in lengths]
+            assert _strips_column(strips, batch).equals(batch(strips).as_arrow_array()), (dim, lengths)
+
+
 @pytest.mark.parametrize("fmt, level", [("bmp", 0), ("png", 0), ("png", 6)])
 def test_frames_are_stored_losslessly_as_bmp_or_png(tmp_path, fmt, level):
     w = DatasetWriter(tmp_path / "ds", {}, frame_format=fmt, png_compression=level)

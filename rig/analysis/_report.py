@@ -284,14 +284,15 @@ def write_replay(a: Analysis, path: Path) -> Path:
     camera (Pinhole + pose) and its view in pixels (images, detected markers, the model reprojected)."""
     import rerun as rr
 
-    from rig.data._rerun import LINKAGE_MM, MEASURED_COLOR, MODEL_COLOR, MODEL_MM, blueprint, log_camera, strips_3d
+    from rig.data._rerun import (LINKAGE_MM, MEASURED_COLOR, MODEL_COLOR, MODEL_MM, blueprint, duration_column,
+                                 log_camera, strips_3d)
 
     f = a.frames
     rec = rr.RecordingStream("rig_analysis", send_properties=False)
     rec.save(str(path), default_blueprint=blueprint())
     frame_nr = f["frame"].to_numpy().astype(np.int64)
     t_s = f["t_s"].to_numpy(float)
-    indexes = [rr.TimeColumn("frame", sequence=frame_nr), rr.TimeColumn("time", duration=t_s)]
+    indexes = [rr.TimeColumn("frame", sequence=frame_nr), duration_column("time", t_s)]
     series = {f"rig/angles/theta{j}/measured": f[f"theta{j}_deg"] for j in (1, 2, 3)}
     series.update({f"rig/angles/theta{j}/model": f[f"theta{j}_model_deg"] for j in (1, 2, 3)})
     series.update({f"rig/errors/theta{j}": f[f"err{j}_deg"] for j in (1, 2, 3)})
@@ -322,7 +323,7 @@ def write_replay(a: Analysis, path: Path) -> Path:
     if measured:
         rows = np.array([i for i, _ in measured])
         rec.send_columns(LINKAGE_MM, indexes=[rr.TimeColumn("frame", sequence=frame_nr[rows]),
-                                              rr.TimeColumn("time", duration=t_s[rows])],
+                                              duration_column("time", t_s[rows])],
                          columns=rr.LineStrips3D.columns(strips=strips_3d([m for _, m in measured]),
                                                          colors=[MEASURED_COLOR] * len(measured)))
     if ok.any():

@@ -33,6 +33,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 
@@ -115,6 +116,24 @@ def log_camera(rec: rr.RecordingStream, calibration) -> bool:
     rec.log(CAMERA, rr.Pinhole(image_from_camera=K, resolution=[w, h], camera_xyz=rr.ViewCoordinates.RDF,
                                image_plane_distance=distance), static=True)
     return True
+
+
+def _strips_column(strips: list[np.ndarray], batch) -> pa.Array:
+    """Line strips (each (N, 2) or (N, 3) float32) as one Arrow list array of ``batch``'s type: what the SDK builds
+    strip by strip (~15 µs each, 120 strips a flush), in one concatenation."""
+    dim = 3 if batch is rr.components.LineStrip3DBatch else 2
+    lengths = np.fromiter((len(s) for s in strips), np.int32, len(strips))
+    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int32)
+    flat = np.concatenate(strips).astype(np.float32).reshape(-1) if strips else np.zeros(0, np.float32)
+    points = pa.FixedSizeListArray.from_arrays(pa.array(flat, pa.float32()), dim)
+    return pa.ListArray.from_arrays(pa.array(offsets), points).cast(batch._ARROW_DATATYPE)
+
+
+def duration_column(timeline: str, seconds) -> rr.TimeColumn:
+    """A duration time column from seconds, rounded to the nanosecond as ``set_time(duration=...)`` does: the SDK
+    converts a list element by element (~1 µs each) and truncates a float array, so it gets nanoseconds."""
+    ns = np.rint(np.asarray(seconds, np.float64) * 1e9).astype(np.int64)
+    return rr.TimeColumn(timeline, duration=ns.astype("timedelta64[ns]"))
 
 
 def strips_3d(strips_mm) -> list[np.ndarray]:
@@ -300,7 +319,7 @@ class RunLog:
         for path, (frames, times, values) in self._series.items():
             if values:
                 self.rec.send_columns(path, indexes=[rr.TimeColumn("frame", sequence=frames),
-                                                     rr.TimeColumn("time", duration=times)],
+                                                     duration_column("time", times)],
                                       columns=rr.Scalars.columns(scalars=values))
                 frames.clear(), times.clear(), values.clear()
         for path, buf in self._shapes.items():
@@ -314,17 +333,19 @@ class RunLog:
                                            labels=[lab for _, lab, _ in flat], colors=colors,
                                            radii=np.full(len(flat), 4.0, np.float32))
             elif buf["kind"] == "strips3d":
-                cols = rr.LineStrips3D.columns(strips=[st for st, _, _ in flat], colors=colors)
+                cols = rr.LineStrips3D.columns(strips=_strips_column([st for st, _, _ in flat],
+                                                                     rr.components.LineStrip3DBatch), colors=colors)
             else:
-                cols = rr.LineStrips2D.columns(strips=[st for st, _, _ in flat], colors=colors,
+                cols = rr.LineStrips2D.columns(strips=_strips_column([st for st, _, _ in flat],
+                                                                     rr.components.LineStrip2DBatch), colors=colors,
                                                radii=np.full(len(flat), 1.5, np.float32))
             self.rec.send_columns(path, indexes=[rr.TimeColumn("frame", sequence=buf["frames"]),
-                                                 rr.TimeColumn("time", duration=buf["times"])],
+                                                 duration_column("time", buf["times"])],
                                   columns=cols.partition(lengths))
             buf["frames"], buf["times"], buf["items"] = [], [], []
         t, dev, pos, tgt, out = self._telemetry
         if t:
-            idx = [rr.TimeColumn("time", duration=t), rr.TimeColumn("device_time", duration=dev)]
+            idx = [duration_column("time", t), duration_column("device_time", dev)]
             for path, values in (("rig/actuator/position", pos), ("rig/actuator/target", tgt),
                                  ("rig/actuator/output", out)):
                 self.rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=values))
