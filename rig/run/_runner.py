@@ -607,9 +607,6 @@ class Runner:
         row.update(truth_theta1_deg=tt[0], truth_theta2_deg=tt[1], truth_theta3_deg=tt[2],
                    truth_stroke_mm=truth.get("stroke_mm", math.nan),
                    truth_t_exposure_s=truth.get("t_mid_exposure_s", math.nan + self.t0) - self.t0)
-        image = pixels.full() if isinstance(pixels, JpegPixels) and not self.writer.keeps_delivered(
-            frame.encoded, frame.fourcc) else frame.image
-        self.writer.add_frame(row, image, frame.encoded, frame.fourcc)
         if isinstance(pixels, JpegPixels):
             self.jpeg_frames += 1
             self.jpeg_frames_in_part += not pixels.whole
@@ -628,6 +625,11 @@ class Runner:
                 self.errors_pct[j].append(pe)
         if self.on_frame is not None:
             self.on_frame(self)
+        # Last: the writer thread's file write then runs while this loop waits for the next frame. Started while
+        # the loop still ran, its four syscalls each waited for the GIL: 0.25 ms of CPU a frame against 0.04.
+        image = pixels.full() if isinstance(pixels, JpegPixels) and not self.writer.keeps_delivered(
+            frame.encoded, frame.fourcc) else frame.image
+        self.writer.add_frame(row, image, frame.encoded, frame.fourcc)
 
     def _log_frame(self, frame, t_rel, det, th, model, stroke, cmd_mm) -> None:
         log = self.log
