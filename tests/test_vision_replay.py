@@ -241,3 +241,23 @@ def test_the_detectors_median_is_numpys_median(dtype):
         a = np.round(rng.normal(size=n), 1 if n % 3 else 6).astype(dtype)
         assert median(a) == float(np.median(a)), n
     assert median([4.0, 1.0, 3.0, 2.0]) == 2.5 and np.isnan(median(np.array([], dtype)))
+
+
+def test_prepare_fills_the_offset_grid_ahead_and_changes_no_value(hard_frames):
+    # rig run calls prepare() before its first frame: the perspective offsets along the model's paths are computed
+    # in one call, and a run sweeping the paths computes (almost) none on the way; the detections are the same
+    ahead, lazy = MarkerDetector(CAL, DESIGN), MarkerDetector(CAL, DESIGN)
+    ahead.prepare()
+    cells = len(ahead._offset_cache)
+    assert cells > 500
+    computed = []
+    original = ahead._perspective_offsets
+    ahead._perspective_offsets = lambda pts: computed.append(len(pts)) or original(pts)
+    for f in hard_frames:
+        a, b = ahead.detect(f.image), lazy.detect(f.image)
+        assert a.to_dict() == b.to_dict()
+    assert sum(computed) <= 2 and len(lazy._offset_cache) > 30
+    # without a calibration there is no grid to fill
+    bare = MarkerDetector(None, DESIGN)
+    bare.prepare()
+    assert bare._offset_cache == {}

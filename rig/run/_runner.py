@@ -251,6 +251,8 @@ class Runner:
                                     if virtual else "t_utc = t0_utc + t_s; the host's UTC is as good as its NTP sync")
         status, reason = "complete", "profile finished"
         old_signals = self._install_signals()
+        if hasattr(self.detector, "prepare"):    # before the camera streams: nothing of it costs a frame
+            self.detector.prepare()
         # Everything built so far (the libraries' objects: a few hundred thousand) out of the collector's sight
         # for the run: a full collection of them took 67 ms at 60 fps, longer than a camera's 2-4 buffers last.
         gc.collect()
