@@ -152,7 +152,7 @@ def test_telemetry_stamps_never_go_back_when_the_link_jitters():
     for t_dev, t_host in ((1.00, 1.040), (1.02, 1.060), (1.04, 1.045), (1.06, 1.065)):
         tel = SimpleNamespace(t_device_s=t_dev, t_host_s=t_host)
         stamps.append(Runner._measured_at(exp, tel))
-        exp._tel.append((stamps[-1], 0.0))
+        exp._tel.append(stamps[-1])
     assert stamps == sorted(stamps)
     assert stamps[-1] == pytest.approx(1.065 - POSITION_AGE_S)   # the position is the mean of the ms before
     reset = Runner._measured_at(exp, SimpleNamespace(t_device_s=0.0, t_host_s=1.1))

@@ -89,7 +89,8 @@ class Calibration:
         if self.plane is None:
             raise CalibrationError(f"{self.source or 'calibration'}: has no linkage plane; run `rig calibrate plane` first")
         p = np.asarray(plane_mm, dtype=np.float64).reshape(-1, 2)
-        obj = np.column_stack([p, np.full(len(p), _up(self.plane.R) * float(height_mm))])
+        z = _up(self.plane.R) * float(height_mm) if height_mm else 0.0     # (R: a Rodrigues call, ±1 times h)
+        obj = np.column_stack([p, np.full(len(p), z)])
         img, _ = cv2.projectPoints(obj, np.asarray(self.plane.rvec, float), np.asarray(self.plane.tvec, float),
                                    self.camera_matrix, self.dist_coeffs)
         return img.reshape(-1, 2)

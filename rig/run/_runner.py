@@ -152,7 +152,9 @@ class Runner:
         self._stop_request: str | None = None
         self._shutting_down = False
         self._hurry: str | None = None      # a signal during shutdown: finish faster (no .rrd flush), never cut
-        self._tel = deque(maxlen=256)        # (measurement time on the rig clock, position_mm) for frame alignment
+        # for frame alignment: measurement times on the rig clock and positions (mm), as two deques of floats (a
+        # frame's interpolation takes them as arrays at C speed)
+        self._tel, self._tel_mm = deque(maxlen=256), deque(maxlen=256)
         self._offsets = deque(maxlen=100)    # recent t_host − t_device (≈ 2 s of telemetry)
         self._latest_tel = None
         self._link_lost_at: float | None = None   # rig clock time the actuator link was first seen lost
@@ -228,6 +230,8 @@ class Runner:
         return report
 
     def run(self, plan) -> RunResult:
+        if hasattr(self.detector, "prepare"):    # before the clock starts and the camera streams
+            self.detector.prepare()
         if hasattr(self.camera, "lazy_jpeg"):   # MJPG frames are decoded in the loop, where the detector looks
             self.camera.lazy_jpeg = True
         if getattr(self.camera, "live", False) and getattr(self.clock, "source", "") != "virtual":
@@ -251,8 +255,6 @@ class Runner:
                                     if virtual else "t_utc = t0_utc + t_s; the host's UTC is as good as its NTP sync")
         status, reason = "complete", "profile finished"
         old_signals = self._install_signals()
-        if hasattr(self.detector, "prepare"):    # before the camera streams: nothing of it costs a frame
-            self.detector.prepare()
         # Everything built so far (the libraries' objects: a few hundred thousand) out of the collector's sight
         # for the run: a full collection of them took 67 ms at 60 fps, longer than a camera's 2-4 buffers last.
         gc.collect()
@@ -529,7 +531,8 @@ class Runner:
     def _record_telemetry(self, tels) -> None:
         rows = []
         for tel in tels:
-            self._tel.append((self._measured_at(tel), tel.position_mm))
+            self._tel.append(self._measured_at(tel))
+            self._tel_mm.append(float(tel.position_mm))
             t = tel.t_host_s - self.t0
             state = getattr(tel.state, "name", str(tel.state))
             self._tel_rows.append((t, tel.t_device_s, tel.position_mm))
@@ -555,15 +558,15 @@ class Runner:
         t = tel.t_device_s - POSITION_AGE_S + min(self._offsets) - self._wire_s
         # A new, smaller offset would move this stamp before the previous one; _stroke_at interpolates over the
         # stamps and needs them in order.
-        return t if reset or not self._tel else max(t, self._tel[-1][0])
+        return t if reset or not self._tel else max(t, self._tel[-1])
 
     def _stroke_at(self, t: float) -> float:
         """Actuator position at time t: linear interpolation of telemetry by measurement time (≤ 50 ms
         extrapolation past the last sample)."""
         if not self._tel:
             return math.nan
-        ts = np.fromiter((a for a, _ in self._tel), float)
-        ps = np.fromiter((b for _, b in self._tel), float)
+        ts = np.fromiter(self._tel, float, len(self._tel))
+        ps = np.fromiter(self._tel_mm, float, len(self._tel_mm))
         if t <= ts[-1] or len(ts) < 2:
             return float(np.interp(t, ts, ps))
         dt = ts[-1] - ts[-2]
