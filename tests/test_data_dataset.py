@@ -199,6 +199,35 @@ def test_the_rerun_recording_holds_the_rig_entity_paths(tmp_path):
             "/rig/actuator/position", "/rig/events"} <= paths
 
 
+def test_buffered_entities_go_out_one_a_frame_in_turn_and_none_is_lost(tmp_path):
+    # no frame carries a whole flush: each frame sends one buffered entity (telemetry: its three series), in turn
+    from rerun.chunk import RrdReader
+    path = tmp_path / "recording.rrd"
+    log = RunLog(path=path, image_every=0)
+    sent = []
+    send = log.rec.send_columns
+    log.rec.send_columns = lambda p, **kw: sent.append(p) or send(p, **kw)
+    per_frame = []
+    for i in range(60):
+        before = len(sent)
+        log.set_frame(i, i / 60)
+        per_frame.append(sent[before:])
+        log.log_markers({"J1": (1.0, 2.0), "TIP": (30.0, 4.0)})
+        log.log_linkage("rig/linkage/model", [np.array([[0.0, 0.0], [10.0, 5.0]])], (255, 0, 255))
+        for j in (1, 2, 3):
+            log.log_scalar(f"rig/angles/theta{j}/measured", float(i))
+        log.log_telemetry(i / 60, i / 60, 1.0, 2.0, 0.5)
+    assert max(len(s) for s in per_frame) <= 3
+    assert {p for s in per_frame for p in s} >= {"rig/camera/markers", "rig/linkage/model", "rig/angles/theta3/measured",
+                                                  "rig/actuator/position"}
+    log.close()
+    rows = {}
+    for chunk in RrdReader(path).stream():
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    assert rows["/rig/angles/theta2/measured"] == 60 and rows["/rig/camera/markers"] == 60
+    assert rows["/rig/actuator/position"] == 60
+
+
 def test_the_flushs_own_columns_equal_the_sdks_conversion():
     # flush_series builds the time and line-strip columns itself (the SDK's element-by-element conversion was most
     # of a flush's CPU): the same Arrow values, times rounded to the ns as set_time rounds them

@@ -17,9 +17,9 @@ Sinks: a file (the dataset's ``recording.rrd``), optionally a live viewer (``spa
 or ``connect_url``). Images: every ``image_every``-th frame (default every frame); a camera's own JPEG bytes
 (``CameraFrame.encoded``, fourcc MJPG) go in as they are, raw frames are JPEG-encoded in a worker thread (~3 ms at
 720p), never on the acquisition thread. Everything else (markers, linkages, angles, errors, telemetry) is buffered
-and sent as columns (``send_columns``) every ``series_flush`` frames: one call per entity instead of one per frame
-(each call costs ~0.5 ms on a busy 2-core machine) keeps logging inside the 16.7 ms frame budget; a live viewer
-sees those with up to ``series_flush`` frames of delay.
+and sent as columns (``send_columns``): one entity a frame, in turn, so each entity's buffer goes out every ~20
+frames in one call instead of one call per frame (each call costs ~0.1-0.5 ms on a busy 2-core machine), and no
+frame carries them all at once; a live viewer sees those up to ~20 frames (a third of a second) late.
 """
 
 from __future__ import annotations
@@ -212,13 +212,12 @@ class RunLog:
         self.images_skipped = 0
         self._image_pool: ThreadPoolExecutor | None = None
         self._image_jobs: deque = deque()
-        self.series_flush = 30
         self._frame_nr, self._t_s = 0, 0.0
         self._series: dict[str, tuple[list, list, list]] = {}       # path -> frame numbers, times, values
         self._telemetry: tuple[list, list, list, list, list] = ([], [], [], [], [])
         # path -> {"frames", "times", "items" (per frame: list of (position|strip, label, color))}
         self._shapes: dict[str, dict] = {}
-        self._unflushed = 0
+        self._rotation: list[tuple[str, str]] = []     # buffered entities still to send in this turn
 
     def _spawn_viewer(self) -> str:
         exe = check_spawn()
@@ -243,9 +242,7 @@ class RunLog:
         self._frame_nr, self._t_s = int(frame_nr), float(t_s)
         self.rec.set_time("frame", sequence=self._frame_nr)
         self.rec.set_time("time", duration=self._t_s)
-        self._unflushed += 1
-        if self._unflushed >= self.series_flush:
-            self.flush_series()
+        self._send_next()
 
     def log_image(self, image: np.ndarray, encoded: bytes | None = None) -> bool:
         """The camera frame, every ``image_every``-th call; True if this one was logged. ``encoded``: the camera's
@@ -314,17 +311,37 @@ class RunLog:
             values.append(float(value))
 
     def flush_series(self) -> None:
-        """Send the buffered series and telemetry as columns."""
-        self._unflushed = 0
-        for path, (frames, times, values) in self._series.items():
+        """Send everything buffered (markers, linkages, series, telemetry) as columns."""
+        self._rotation = []
+        for key in self._buffered():
+            self._send(key)
+
+    def _buffered(self) -> list[tuple[str, str]]:
+        return ([("series", p) for p, (_, _, values) in self._series.items() if values]
+                + [("shapes", p) for p, buf in self._shapes.items() if buf["frames"]]
+                + ([("telemetry", "")] if self._telemetry[0] else []))
+
+    def _send_next(self) -> None:
+        """One buffered entity's columns a frame, in turn: each is sent every ~20 frames (there are ~20), and no
+        frame carries the whole flush (8-15 ms of CPU at once when all were sent every 30th frame)."""
+        if not self._rotation:
+            self._rotation = self._buffered()[::-1]
+        if self._rotation:
+            self._send(self._rotation.pop())
+
+    def _send(self, key: tuple[str, str]) -> None:
+        kind, path = key
+        if kind == "series":
+            frames, times, values = self._series[path]
             if values:
                 self.rec.send_columns(path, indexes=[rr.TimeColumn("frame", sequence=frames),
                                                      duration_column("time", times)],
                                       columns=rr.Scalars.columns(scalars=values))
                 frames.clear(), times.clear(), values.clear()
-        for path, buf in self._shapes.items():
+        elif kind == "shapes":
+            buf = self._shapes[path]
             if not buf["frames"]:
-                continue
+                return
             lengths = [len(items) for items in buf["items"]]
             flat = [it for items in buf["items"] for it in items]
             colors = np.array([c for _, _, c in flat], np.uint8).reshape(-1, 3)
@@ -343,14 +360,15 @@ class RunLog:
                                                  duration_column("time", buf["times"])],
                                   columns=cols.partition(lengths))
             buf["frames"], buf["times"], buf["items"] = [], [], []
-        t, dev, pos, tgt, out = self._telemetry
-        if t:
-            idx = [duration_column("time", t), duration_column("device_time", dev)]
-            for path, values in (("rig/actuator/position", pos), ("rig/actuator/target", tgt),
-                                 ("rig/actuator/output", out)):
-                self.rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=values))
-            for lst in self._telemetry:
-                lst.clear()
+        else:
+            t, dev, pos, tgt, out = self._telemetry
+            if t:
+                idx = [duration_column("time", t), duration_column("device_time", dev)]
+                for name, values in (("rig/actuator/position", pos), ("rig/actuator/target", tgt),
+                                     ("rig/actuator/output", out)):
+                    self.rec.send_columns(name, indexes=idx, columns=rr.Scalars.columns(scalars=values))
+                for lst in self._telemetry:
+                    lst.clear()
 
     # -- telemetry and events ----------------------------------------------------------------------------------
     def log_telemetry(self, t_s: float, device_t_s: float, position_mm: float, target_mm: float, output: float) -> None:
