@@ -199,16 +199,19 @@ def test_the_rerun_recording_holds_the_rig_entity_paths(tmp_path):
             "/rig/actuator/position", "/rig/events"} <= paths
 
 
-def test_buffered_entities_go_out_one_a_frame_in_turn_and_none_is_lost(tmp_path):
-    # no frame carries a whole flush: each frame sends one buffered entity (telemetry: its three series), in turn
+def test_buffered_entities_go_out_at_most_one_a_frame_and_none_is_lost(tmp_path):
+    # no frame carries a whole flush: a frame sends at most one entity (telemetry: its three series), each entity
+    # once it holds SEND_EVERY rows; close() sends the rest
     from rerun.chunk import RrdReader
+
+    from rig.data._rerun import SEND_EVERY
     path = tmp_path / "recording.rrd"
     log = RunLog(path=path, image_every=0)
     sent = []
     send = log.rec.send_columns
     log.rec.send_columns = lambda p, **kw: sent.append(p) or send(p, **kw)
-    per_frame = []
-    for i in range(60):
+    per_frame, n = [], 3 * SEND_EVERY + 7
+    for i in range(n):
         before = len(sent)
         log.set_frame(i, i / 60)
         per_frame.append(sent[before:])
@@ -217,15 +220,17 @@ def test_buffered_entities_go_out_one_a_frame_in_turn_and_none_is_lost(tmp_path)
         for j in (1, 2, 3):
             log.log_scalar(f"rig/angles/theta{j}/measured", float(i))
         log.log_telemetry(i / 60, i / 60, 1.0, 2.0, 0.5)
-    assert max(len(s) for s in per_frame) <= 3
-    assert {p for s in per_frame for p in s} >= {"rig/camera/markers", "rig/linkage/model", "rig/angles/theta3/measured",
-                                                  "rig/actuator/position"}
+    assert max(len(s) for s in per_frame) <= 3 and not any(per_frame[:SEND_EVERY])
+    assert sorted(set(sent)) == ["rig/actuator/output", "rig/actuator/position", "rig/actuator/target",
+                                 "rig/angles/theta1/measured", "rig/angles/theta2/measured",
+                                 "rig/angles/theta3/measured", "rig/camera/markers", "rig/linkage/model"]
+    assert sent.count("rig/camera/markers") >= 2           # each entity again, once it has filled up again
     log.close()
     rows = {}
     for chunk in RrdReader(path).stream():
         rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
-    assert rows["/rig/angles/theta2/measured"] == 60 and rows["/rig/camera/markers"] == 60
-    assert rows["/rig/actuator/position"] == 60
+    assert rows["/rig/angles/theta2/measured"] == n and rows["/rig/camera/markers"] == n
+    assert rows["/rig/actuator/position"] == n
 
 
 def test_the_flushs_own_columns_equal_the_sdks_conversion():

@@ -185,8 +185,8 @@ Images: `recording.rrd` holds every `recording.rerun_image_every`-th frame (defa
 (`EncodedImage`): a camera's own JPEG bytes (MJPG) as they are, raw frames encoded at `rerun_jpeg_quality` in a
 worker thread; the lossless frames are in `frames/`. A real-time run whose encoder falls 30 images behind skips
 images rather than stall acquisition (`counts.rerun_images_skipped`). `replay.rrd` holds at most 300 images (every k-th frame);
-its markers, linkages and series are in every frame. Series and overlays are sent as columns, one entity a frame in
-turn (each every ~20 frames), so a live viewer sees them up to a third of a second late.
+its markers, linkages and series are in every frame. Series and overlays are sent as columns, each entity every ~30
+frames and at most one a frame, so a live viewer sees them up to about half a second late.
 """
 
 

@@ -17,9 +17,9 @@ Sinks: a file (the dataset's ``recording.rrd``), optionally a live viewer (``spa
 or ``connect_url``). Images: every ``image_every``-th frame (default every frame); a camera's own JPEG bytes
 (``CameraFrame.encoded``, fourcc MJPG) go in as they are, raw frames are JPEG-encoded in a worker thread (~3 ms at
 720p), never on the acquisition thread. Everything else (markers, linkages, angles, errors, telemetry) is buffered
-and sent as columns (``send_columns``): one entity a frame, in turn, so each entity's buffer goes out every ~20
-frames in one call instead of one call per frame (each call costs ~0.1-0.5 ms on a busy 2-core machine), and no
-frame carries them all at once; a live viewer sees those up to ~20 frames (a third of a second) late.
+and sent as columns (``send_columns``): each entity's buffer every ~``SEND_EVERY`` (30) frames in one call instead
+of one call per frame (each call costs ~0.1-0.5 ms on a busy 2-core machine), at most one entity a frame, so no
+frame carries them all at once; a live viewer sees those up to about half a second late.
 """
 
 from __future__ import annotations
@@ -116,6 +116,9 @@ def log_camera(rec: rr.RecordingStream, calibration) -> bool:
     rec.log(CAMERA, rr.Pinhole(image_from_camera=K, resolution=[w, h], camera_xyz=rr.ViewCoordinates.RDF,
                                image_plane_distance=distance), static=True)
     return True
+
+
+SEND_EVERY = 30     # rows (frames; telemetry: samples, 50 Hz) an entity buffers before they are sent as columns
 
 
 def _strips_column(strips: list[np.ndarray], batch) -> pa.Array:
@@ -217,7 +220,6 @@ class RunLog:
         self._telemetry: tuple[list, list, list, list, list] = ([], [], [], [], [])
         # path -> {"frames", "times", "items" (per frame: list of (position|strip, label, color))}
         self._shapes: dict[str, dict] = {}
-        self._rotation: list[tuple[str, str]] = []     # buffered entities still to send in this turn
 
     def _spawn_viewer(self) -> str:
         exe = check_spawn()
@@ -312,22 +314,22 @@ class RunLog:
 
     def flush_series(self) -> None:
         """Send everything buffered (markers, linkages, series, telemetry) as columns."""
-        self._rotation = []
-        for key in self._buffered():
+        for _, key in self._buffered():
             self._send(key)
 
-    def _buffered(self) -> list[tuple[str, str]]:
-        return ([("series", p) for p, (_, _, values) in self._series.items() if values]
-                + [("shapes", p) for p, buf in self._shapes.items() if buf["frames"]]
-                + ([("telemetry", "")] if self._telemetry[0] else []))
+    def _buffered(self) -> list[tuple[int, tuple[str, str]]]:
+        """(rows buffered, entity) of every entity with rows to send."""
+        return ([(len(values), ("series", p)) for p, (_, _, values) in self._series.items() if values]
+                + [(len(buf["frames"]), ("shapes", p)) for p, buf in self._shapes.items() if buf["frames"]]
+                + ([(len(self._telemetry[0]), ("telemetry", ""))] if self._telemetry[0] else []))
 
     def _send_next(self) -> None:
-        """One buffered entity's columns a frame, in turn: each is sent every ~20 frames (there are ~20), and no
-        frame carries the whole flush (8-15 ms of CPU at once when all were sent every 30th frame)."""
-        if not self._rotation:
-            self._rotation = self._buffered()[::-1]
-        if self._rotation:
-            self._send(self._rotation.pop())
+        """At most one entity's columns a frame: the fullest, once it holds ``SEND_EVERY`` frames. Each entity goes
+        out every ~30 frames in one call, the entities at different frames (they fall out of step by themselves),
+        so no frame carries the whole flush (8-15 ms of CPU at once when all were sent every 30th frame)."""
+        n, key = max(self._buffered(), default=(0, None))
+        if n >= SEND_EVERY:
+            self._send(key)
 
     def _send(self, key: tuple[str, str]) -> None:
         kind, path = key
