@@ -2,10 +2,10 @@
 garbage collection, a Rerun flush, a slow disk) do not cost frames.
 
 A camera driver holds only a few buffers (``[camera] buffers``: 2 by default, 33 ms of slack at 60 fps). The
-grabber reads each frame at once (dequeue, decode, time stamp) on a thread of its own, and queues it for the loop,
-up to ``max_s`` seconds of frames. A frame that finds that queue full is dropped there and counted on the next
-delivered frame, as the driver's own gaps are. The decoding also overlaps the loop's detection on the other core
-(libjpeg-turbo runs without the GIL).
+grabber reads each frame at once (dequeue, time stamp, and the decode of a raw frame; an MJPG frame stays the
+camera's bytes during a run, which the loop decodes only where it looks: rig.hardware._jpeg) on a thread of its
+own, and queues it for the loop, up to ``max_s`` seconds of frames. A frame that finds that queue full is dropped
+there and counted on the next delivered frame, as the driver's own gaps are.
 
 The CPU time each read took is in the frame (``read_cpu_s``): rig's per-frame CPU still counts it.
 """
