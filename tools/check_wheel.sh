@@ -26,4 +26,6 @@ first="$(timeout 120 "$rig" firmware sim --start-mm 0 2>/dev/null | head -1 || t
 [[ "$first" == PTY\ /dev/* ]] || { echo "rig firmware sim from the wheel printed no PTY line (got: $first)"; exit 1; }
 echo "rig firmware sim from the wheel: $first"
 "$work/venv/bin/python" -c "from rig.hardware._open import firmware_dir; print('firmware sources:', firmware_dir())"
+# the partial JPEG decoder compiled into the wheel (rows), or not built (whole: no libjpeg headers when it was built)
+"$work/venv/bin/python" -c "from rig.hardware._jpeg import partial_decoder; print('JPEG decoder:', partial_decoder())"
 echo "wheel check passed"
