@@ -176,3 +176,16 @@ def test_a_system_libjpeg_that_gives_other_pixels_is_not_used(monkeypatch):
     px = JpegPixels(data)
     np.testing.assert_array_equal(px.windows([(10, 10, 50, 50)]), decode_jpeg(data))
     assert px.whole
+
+
+def test_a_second_pass_keeps_the_first_passs_boxes_exact():
+    # the second pass's crop edge (where the upsampler lacks its neighbour) may fall inside a box of the first
+    # pass on the same rows: that box must stay exact
+    data = jpeg(picture(9))
+    whole = decode_jpeg(data)
+    first, second = (100, 600, 140, 650), (40, 610, 90, 640)
+    px = JpegPixels(data)
+    px.windows([first])
+    got = px.windows([second])
+    assert px.passes == 2
+    assert_exact(px, got, whole, [first, second])

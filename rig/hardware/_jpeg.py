@@ -80,6 +80,7 @@ class JpegPixels:
         self._image: np.ndarray | None = None
         self._whole = False
         self._done: list[tuple[int, int, int, int]] = []    # decoded boxes (x0, y0, x1, y1), exact inside
+        self._asked: list[tuple[int, int, int, int]] = []   # the boxes decoded so far
         self.passes = 0                                      # decoding passes made (each reads the whole JPEG)
 
     @property
@@ -104,6 +105,10 @@ class JpegPixels:
             return self._image
         if not want or partial_decoder() != "rows":
             return self.full()
+        # A later pass decodes the earlier boxes again: its own crop edge, where the pixels are not exact, may fall
+        # inside one of them on shared rows.
+        want += self._asked
+        self._asked = want
         x0 = max(0, min(b[0] for b in want) - _COL_MARGIN)
         x1 = min(w, max(b[2] for b in want) + _COL_MARGIN)
         rows: list[list[int]] = []
@@ -120,9 +125,9 @@ class JpegPixels:
             raise VisionError(f"{self.source}: a frame is not a decodable JPEG ({len(self.data)} bytes): "
                               f"{exc}") from None
         self.passes += 1
-        # exact: the rows asked, the columns asked plus the margin less the right edge's one column
-        self._done += [(x0 + (_COL_MARGIN if x0 > 0 else 0), y0, x1 - (_COL_MARGIN if x1 < w else 0), y1)
-                       for y0, y1 in rows]
+        # exact: the rows asked across the columns asked (the margin covers the crop's inexact right edge)
+        self._done = [(x0 + (_COL_MARGIN if x0 > 0 else 0), y0, x1 - (_COL_MARGIN if x1 < w else 0), y1)
+                      for y0, y1 in rows]
         return self._image
 
     def _covered(self, box) -> bool:
