@@ -292,8 +292,9 @@ class MarkerDetector:
     def prepare(self) -> None:
         """Compute ahead what the first frames would compute on the way (a run calls it before its first frame):
         with a calibration, the perspective-offset grid along the model's paths and 2 mm around them (backlash,
-        as-built deviations), in one vectorized call. Cell by cell, a marker sweeping its path for the first time
-        paid ~0.3 ms in every other frame. Each cell's values do not depend on the others computed with it."""
+        as-built deviations), vectorized in chunks (one call for all ~3400 cells took 4x as long: its temporaries
+        outgrow the caches). Cell by cell, a marker sweeping its path for the first time paid ~0.3 ms in every
+        other frame. Each cell's values do not depend on the others computed with it."""
         if not self._planar:
             return
         if self._paths is None:
@@ -302,10 +303,10 @@ class MarkerDetector:
         base = np.unique(np.floor(pts).astype(np.int64), axis=0)
         ring = np.array([(dx, dy) for dx in range(-2, 3) for dy in range(-2, 3)])
         cells = np.unique((base[:, None, :] + ring[None]).reshape(-1, 2), axis=0)
-        keys = [(int(x), int(y)) for x, y in cells]
-        todo = [k for k in keys if k not in self._offset_cache]
-        if todo:
-            self._offset_cache.update(zip(todo, zip(*self._perspective_offsets(np.array(todo, float) + 0.5))))
+        todo = [k for k in ((int(x), int(y)) for x, y in cells) if k not in self._offset_cache]
+        for i in range(0, len(todo), 256):
+            chunk = todo[i:i + 256]
+            self._offset_cache.update(zip(chunk, zip(*self._perspective_offsets(np.array(chunk, float) + 0.5))))
 
     def _perspective_offsets(self, plane_pts: np.ndarray):
         """Centroid of each projected disc minus the projection of its centre (px), d(mm)/d(px), its area (px²),
