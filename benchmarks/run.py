@@ -10,9 +10,9 @@
 4. The webcam twin's MJPG frames (quality ``jpeg_quality``, recorded as delivered), real time, without and with
    one extra CPU-bound process (``python -c 'while 1: pass'``): rig's own CPU a frame (``thread_time`` of the
    loop thread — JPEG decode (of the tracked windows only, ``jpeg_decoder`` rows), align, detect, compare, record,
-   log — plus the grabber thread's read of the frame (dequeue) and its file write; the twin's rendering and JPEG
-   encoding run in processes of its own and are
-   excluded), median and p95 against the 4 ms target, drops (the twin's simulated USB losses off), split by whose
+   log — plus the grabber thread's read of the frame (dequeue), its file write and its share of the Rerun sender's
+   batch (images and everything else logged, FLUSH_EVERY frames a batch); the twin's rendering and JPEG encoding
+   run in processes of its own and are excluded), median and p95 against the 4 ms target, drops (the twin's simulated USB losses off), split by whose
    they were: rig's reader leaving no free buffer (``dropped_by_rig``) or the twin's own capture thread and
    renderers falling behind (``dropped_by_the_twin``: the simulator starved, which a real camera's exposures do
    not; ``drop_causes`` has the split), and the on-disk size of a 720p frame against 0.35 MB.

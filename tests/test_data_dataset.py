@@ -199,38 +199,126 @@ def test_the_rerun_recording_holds_the_rig_entity_paths(tmp_path):
             "/rig/actuator/position", "/rig/events"} <= paths
 
 
-def test_buffered_entities_go_out_at_most_one_a_frame_and_none_is_lost(tmp_path):
-    # no frame carries a whole flush: a frame sends at most one entity (telemetry: its three series), each entity
-    # once it holds SEND_EVERY rows; close() sends the rest
-    from rerun.chunk import RrdReader
+def _log_frames(log, n, start=0):
+    rng = np.random.default_rng(start)
+    for i in range(start, start + n):
+        log.set_frame(i, i / 60 + 1e-10 * i)
+        if i % 3:     # the camera's JPEG, or a raw frame the sender encodes
+            log.log_image(None, encoded=_jpeg(i))
+        else:
+            log.log_image(_image(i))
+        log.log_markers({"J1": (1.0 + i, 2.0), "TIP": (30.0, 4.0 - i)} if i % 7 else {})
+        log.log_linkage("rig/camera/linkage", [rng.normal(size=(3, 2))] if i % 4 else [], (0, 255, 255))
+        log.log_linkage("rig/linkage/model", [rng.normal(size=(4, 2)), rng.normal(size=(2, 2))], (255, 0, 255))
+        log.log_scalar("rig/angles/theta1/measured", float(i) if i % 5 else float("nan"))   # NaN: not logged
+        log.log_scalar("rig/errors/theta2", i * 0.1)
+        for k in range(3):
+            log.log_telemetry(i / 60 + k / 180, i / 60 + k / 180 + 5, 1.0 + i, 2.0, 0.5 * k)
 
-    from rig.data._rerun import SEND_EVERY
-    path = tmp_path / "recording.rrd"
-    log = RunLog(path=path, image_every=0)
-    sent = []
-    send = log.rec.send_columns
-    log.rec.send_columns = lambda p, **kw: sent.append(p) or send(p, **kw)
-    per_frame, n = [], 3 * SEND_EVERY + 7
-    for i in range(n):
-        before = len(sent)
-        log.set_frame(i, i / 60)
-        per_frame.append(sent[before:])
-        log.log_markers({"J1": (1.0, 2.0), "TIP": (30.0, 4.0)})
-        log.log_linkage("rig/linkage/model", [np.array([[0.0, 0.0], [10.0, 5.0]])], (255, 0, 255))
-        for j in (1, 2, 3):
-            log.log_scalar(f"rig/angles/theta{j}/measured", float(i))
-        log.log_telemetry(i / 60, i / 60, 1.0, 2.0, 0.5)
-    assert max(len(s) for s in per_frame) <= 3 and not any(per_frame[:SEND_EVERY])
-    assert sorted(set(sent)) == ["rig/actuator/output", "rig/actuator/position", "rig/actuator/target",
-                                 "rig/angles/theta1/measured", "rig/angles/theta2/measured",
-                                 "rig/angles/theta3/measured", "rig/camera/markers", "rig/linkage/model"]
-    assert sent.count("rig/camera/markers") >= 2           # each entity again, once it has filled up again
-    log.close()
-    rows = {}
+
+def _jpeg(i):
+    import cv2
+    return cv2.imencode(".jpg", _image(i), [cv2.IMWRITE_JPEG_QUALITY, 80])[1].tobytes()
+
+
+def _logged(path):
+    """{(entity, component): {(index values): value}} of every non-null cell of a recording (log_time left out)."""
+    from rerun.chunk import RrdReader
+    out = {}
     for chunk in RrdReader(path).stream():
-        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
-    assert rows["/rig/angles/theta2/measured"] == n and rows["/rig/camera/markers"] == n
-    assert rows["/rig/actuator/position"] == n
+        rb = chunk.to_record_batch()
+        idx = [f.name for f in rb.schema if (f.metadata or {}).get(b"rerun:kind") == b"index" and f.name != "log_time"]
+        for f in rb.schema:
+            if (f.metadata or {}).get(b"rerun:kind") != b"data":
+                continue
+            cells = out.setdefault((chunk.entity_path, f.metadata[b"rerun:component"].decode()), {})
+            keys = list(zip(*[rb.column(i).to_pylist() for i in idx]))
+            for key, value in zip(keys, rb.column(f.name).to_pylist()):
+                if value is not None:
+                    cells[key] = (value, str(f.type))
+    return out
+
+
+def test_the_batched_recording_holds_what_the_sdks_own_columns_would(tmp_path):
+    # RunLog builds each batch's Arrow columns itself (one SDK call a batch): the same cells, of the same Arrow
+    # types, as the SDK's archetype columns sent entity by entity and row by row
+    import rerun as rr
+
+    from rig.data._rerun import FLUSH_EVERY, _strips_column, strips_3d
+    n = 2 * FLUSH_EVERY + 7
+    log = RunLog(path=tmp_path / "batched.rrd", image_every=1, jpeg_quality=80)
+    _log_frames(log, n)
+    log.close()
+    assert sorted(log.sender_cpu_s) == list(range(n)) and all(v > 0 for v in log.sender_cpu_s.values())
+
+    rec = rr.RecordingStream("rig", send_properties=False)
+    rec.set_sinks(rr.FileSink(str(tmp_path / "sdk.rrd")))
+    rng = np.random.default_rng(0)
+
+    def send(path, i, cols):
+        rec.send_columns(path, indexes=[rr.TimeColumn("frame", sequence=[i]),
+                                        rr.TimeColumn("time", duration=[i / 60 + 1e-10 * i])], columns=cols)
+    for i in range(n):
+        send("rig/camera/image", i, rr.EncodedImage.columns(blob=[_jpeg(i)], media_type=["image/jpeg"]))
+        pts = {"J1": (1.0 + i, 2.0), "TIP": (30.0, 4.0 - i)} if i % 7 else {}
+        from rig.data._rerun import MARKER_COLORS
+        names = [k for k in MARKER_COLORS if k in pts]
+        send("rig/camera/markers", i, rr.Points2D.columns(
+            positions=np.array([pts[k] for k in names], np.float32).reshape(-1, 2), labels=names,
+            colors=np.array([MARKER_COLORS[k] for k in names], np.uint8).reshape(-1, 3),
+            radii=np.full(len(names), 4.0, np.float32)).partition([len(names)]))
+        strips = [rng.normal(size=(3, 2)).astype(np.float32)] if i % 4 else []
+        send("rig/camera/linkage", i, rr.LineStrips2D.columns(
+            strips=_strips_column(strips, rr.components.LineStrip2DBatch),
+            colors=np.array([(0, 255, 255)] * len(strips), np.uint8).reshape(-1, 3),
+            radii=np.full(len(strips), 1.5, np.float32)).partition([len(strips)]))
+        mm = strips_3d([rng.normal(size=(4, 2)), rng.normal(size=(2, 2))])
+        send("rig/linkage/model", i, rr.LineStrips3D.columns(
+            strips=_strips_column(mm, rr.components.LineStrip3DBatch),
+            colors=np.array([(255, 0, 255)] * 2, np.uint8)).partition([2]))
+        if i % 5:
+            send("rig/angles/theta1/measured", i, rr.Scalars.columns(scalars=[float(i)]))
+        send("rig/errors/theta2", i, rr.Scalars.columns(scalars=[i * 0.1]))
+        t = [i / 60 + k / 180 for k in range(3)]
+        for path, values in (("rig/actuator/position", [1.0 + i] * 3), ("rig/actuator/target", [2.0] * 3),
+                             ("rig/actuator/output", [0.5 * k for k in range(3)])):
+            rec.send_columns(path, indexes=[rr.TimeColumn("time", duration=t),
+                                            rr.TimeColumn("device_time", duration=[v + 5 for v in t])],
+                             columns=rr.Scalars.columns(scalars=values))
+    rec.flush()
+    rec.disconnect()
+    batched, sdk = _logged(tmp_path / "batched.rrd"), _logged(tmp_path / "sdk.rrd")
+    # (a raw frame JPEG-encoded by the sender at quality 80 is the same bytes as the reference's encoding)
+    assert batched.keys() == sdk.keys()
+    for k in sdk:
+        assert batched[k] == sdk[k], k
+    assert len(sdk[("/rig/angles/theta1/measured", "Scalars:scalars")]) == n - len(range(0, n, 5))
+
+
+def test_the_loop_files_its_frames_and_one_sender_thread_sends_them_a_batch_at_a_time(tmp_path, monkeypatch):
+    # the loop's thread never calls the SDK for a frame: every FLUSH_EVERY frames one call for the frames' rows and
+    # one for the telemetry, from the sender thread; close() sends the rest; nothing is lost
+    import threading
+
+    import rerun as rr
+
+    from rig.data._rerun import FLUSH_EVERY
+    calls = []
+    send = rr.send_record_batch
+    monkeypatch.setattr(rr, "send_record_batch",
+                        lambda batch, **kw: calls.append((threading.current_thread().name, batch.num_rows))
+                        or send(batch, **kw))
+    log = RunLog(path=tmp_path / "r.rrd", image_every=0)
+    n = 3 * FLUSH_EVERY + 7
+    _log_frames(log, n)
+    log.close()
+    assert {name for name, _ in calls} == {"rig-rerun-sender_0"}
+    assert [r for _, r in calls][0::2] == [FLUSH_EVERY] * 3 + [7]           # frames: a batch of FLUSH_EVERY, the rest
+    assert [r for _, r in calls][1::2] == [3 * FLUSH_EVERY] * 3 + [21]      # telemetry samples since the last batch
+    cells = _logged(tmp_path / "r.rrd")
+    assert len(cells[("/rig/errors/theta2", "Scalars:scalars")]) == n
+    assert len(cells[("/rig/camera/markers", "Points2D:positions")]) == n
+    assert len(cells[("/rig/actuator/position", "Scalars:scalars")]) == 3 * n
 
 
 def test_the_flushs_own_columns_equal_the_sdks_conversion():

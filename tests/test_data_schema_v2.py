@@ -191,7 +191,7 @@ def test_the_recording_holds_the_pinhole_the_plane_transform_and_one_image_per_f
     assert np.allclose(centre, -cal.plane.R.T @ np.asarray(cal.plane.tvec), atol=1e-3)
     rows = _rows(rrd)
     assert rows["/rig/camera/image"] == len(ds.frames) == 180
-    blobs = [b for row in _columns(rrd, "/rig/camera/image", "EncodedImage:blob") for b in row]
+    blobs = [b for row in _columns(rrd, "/rig/camera/image", "EncodedImage:blob") if row for b in row]
     img = cv2.imdecode(np.frombuffer(bytes(blobs[0]), np.uint8), cv2.IMREAD_COLOR)
     assert img.shape == (720, 1280, 3)
 
@@ -222,7 +222,7 @@ def test_the_cameras_own_jpeg_bytes_go_into_the_recording_unchanged(tmp_path):
         log.set_frame(i, i / 30)
         log.log_image(im, encoded=jp)
     log.close()
-    blobs = [bytes(b) for row in _columns(path, "/rig/camera/image", "EncodedImage:blob") for b in row]
+    blobs = [bytes(b) for row in _columns(path, "/rig/camera/image", "EncodedImage:blob") if row for b in row]
     assert blobs == [jpegs[0], jpegs[2]]                       # every 2nd frame, the bytes as the camera sent them
 
 
@@ -233,25 +233,38 @@ def test_docs_dataset_md_is_the_text_generated_from_the_schema():
 
 
 @pytest.mark.parametrize("skip", [True, False])
-def test_a_slow_image_encoder_never_stalls_a_real_time_run_and_a_fast_run_waits_for_it(tmp_path, monkeypatch, skip):
+def test_a_slow_rerun_sender_never_stalls_a_real_time_run_and_a_fast_run_waits_for_it(tmp_path, monkeypatch, skip):
     import threading
+
+    from rig.data._rerun import FLUSH_EVERY
     gate = threading.Event()
-    original = RunLog._send_jpeg
+    original = RunLog._send
 
     def slow(self, *args):
         gate.wait(5)
         original(self, *args)
 
-    monkeypatch.setattr(RunLog, "_send_jpeg", slow)
-    log = RunLog(path=tmp_path / "r.rrd", image_every=1, max_image_backlog=3, skip_when_behind=skip)
+    monkeypatch.setattr(RunLog, "_send", slow)
+    log = RunLog(path=tmp_path / "r.rrd", image_every=1, max_image_backlog=FLUSH_EVERY, skip_when_behind=skip)
     image = np.zeros((16, 16, 3), np.uint8)
+
+    def frames(n):
+        out = []
+        for i in range(n):
+            log.set_frame(i, i / 60)
+            out.append(log.log_image(image))
+            log.log_scalar("rig/errors/theta1", float(i))
+        return out
     if skip:
-        logged = [log.log_image(image) for _ in range(10)]   # the encoder is stuck: the caller is not
-        assert logged.count(True) == log.images_logged == 3 and log.images_skipped == 7
+        logged = frames(3 * FLUSH_EVERY)    # the sender is stuck on the first batch: the caller is not
+        assert logged.count(True) == log.images_logged == FLUSH_EVERY and log.images_skipped == 2 * FLUSH_EVERY
         gate.set()
     else:
         threading.Timer(0.2, gate.set).start()
-        assert all(log.log_image(image) for _ in range(10))   # waited for the encoder instead
-        assert log.images_logged == 10 and log.images_skipped == 0
+        assert all(frames(3 * FLUSH_EVERY))   # waited for the sender instead
+        assert log.images_logged == 3 * FLUSH_EVERY and log.images_skipped == 0
     log.close()
-    assert _rows(tmp_path / "r.rrd")["/rig/camera/image"] == log.images_logged
+    blobs = [b for row in _columns(tmp_path / "r.rrd", "/rig/camera/image", "EncodedImage:blob") if row for b in row]
+    assert len(blobs) == log.images_logged
+    assert len([v for v in _columns(tmp_path / "r.rrd", "/rig/errors/theta1", "Scalars:scalars") if v]) \
+        == 3 * FLUSH_EVERY                    # only images are left out: the frames' other rows all go in

@@ -182,11 +182,12 @@ Timelines:
 | `log_time` | timestamp | added by the Rerun SDK: the host's wall clock when the row was logged. Not experiment time: in `--fast` runs and in replays it only says when the file was written. For absolute time use the dataset's `t_utc` |
 
 Images: `recording.rrd` holds every `recording.rerun_image_every`-th frame (default 1: every frame) as JPEG
-(`EncodedImage`): a camera's own JPEG bytes (MJPG) as they are, raw frames encoded at `rerun_jpeg_quality` in a
-worker thread; the lossless frames are in `frames/`. A real-time run whose encoder falls 30 images behind skips
-images rather than stall acquisition (`counts.rerun_images_skipped`). `replay.rrd` holds at most 300 images (every k-th frame);
-its markers, linkages and series are in every frame. Series and overlays are sent as columns, each entity every ~30
-frames and at most one a frame, so a live viewer sees them up to about half a second late.
+(`EncodedImage`): a camera's own JPEG bytes (MJPG) as they are, raw frames encoded at `rerun_jpeg_quality` off the
+acquisition thread; the lossless frames are in `frames/`. A real-time run whose Rerun sender falls 30 images behind
+leaves images out rather than stall acquisition (`counts.rerun_images_skipped`). `replay.rrd` holds at most 300
+images (every k-th frame); its markers, linkages and series are in every frame. The live recording goes out in
+batches of 15 frames (Arrow record batches: a row per frame, null where an entity has nothing in that frame, e.g.
+a NaN angle), so a live viewer sees a frame about a quarter of a second late.
 """
 
 

@@ -15,19 +15,23 @@ dataset's ``t_s``), ``device_time`` (telemetry only: the actuator's own clock); 
 clock when the SDK logged the row: not experiment time, meaningless in ``--fast`` runs and replays).
 Sinks: a file (the dataset's ``recording.rrd``), optionally a live viewer (``spawn``: started bound to 127.0.0.1,
 or ``connect_url``). Images: every ``image_every``-th frame (default every frame); a camera's own JPEG bytes
-(``CameraFrame.encoded``, fourcc MJPG) go in as they are, raw frames are JPEG-encoded in a worker thread (~3 ms at
-720p), never on the acquisition thread. Everything else (markers, linkages, angles, errors, telemetry) is buffered
-and sent as columns (``send_columns``): each entity's buffer every ~``SEND_EVERY`` (30) frames in one call instead
-of one call per frame (each call costs ~0.1-0.5 ms on a busy 2-core machine), at most one entity a frame, so no
-frame carries them all at once; a live viewer sees those up to about half a second late.
+(``CameraFrame.encoded``, fourcc MJPG) go in as they are, raw frames are JPEG-encoded (~3 ms at 720p), never on
+the acquisition thread. The loop only files each frame's image, markers, linkages and values (and the telemetry);
+every :data:`FLUSH_EVERY` frames one sender thread sends them as two Arrow record batches (one on the frame
+timelines, one for the telemetry), built here column by column with the SDK's component types and metadata
+(``send_record_batch``). Each SDK call costs ~0.2-0.6 ms of CPU whatever it carries: one an entity and a frame had
+cost ~1 ms a frame, the batches ~0.3 ms. A live viewer sees a frame about a quarter of a second late.
 """
 
 from __future__ import annotations
 
+import functools
 import json
+import math
 import shutil
 import socket
 import subprocess
+import time
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -118,7 +122,10 @@ def log_camera(rec: rr.RecordingStream, calibration) -> bool:
     return True
 
 
-SEND_EVERY = 30     # rows (frames; telemetry: samples, 50 Hz) an entity buffers before they are sent as columns
+#: Frames a batch holds: every FLUSH_EVERY frames the loop hands their rows (image, markers, linkages, series) and
+#: the telemetry since the last batch to the sender thread, which sends them as one record batch each. The live
+#: viewer sees a frame about FLUSH_EVERY / fps late (0.25 s at 60 fps).
+FLUSH_EVERY = 15
 
 
 def _strips_column(strips: list[np.ndarray], batch) -> pa.Array:
@@ -183,15 +190,121 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+_INDEX = {b"rerun:kind": b"index"}
+_SERIES, _POINTS, _STRIPS_2D, _STRIPS_3D, _IMAGE = "series", "points", "strips", "strips3d", "image"
+
+
+def _rgba(colors) -> pa.Array:
+    """Colors (N, 3) uint8 as Rerun's packed 0xRRGGBBAA (opaque), as the SDK packs them."""
+    c = np.asarray(colors, np.uint32).reshape(-1, 3)
+    return pa.array((c[:, 0] << 24) | (c[:, 1] << 16) | (c[:, 2] << 8) | 0xFF, pa.uint32())
+
+
+_COMPONENTS = {   # kind -> (archetype, its components logged: (field, component type)), as the SDK names them
+    _SERIES: ("Scalars", (("scalars", "Scalar"),)),
+    _IMAGE: ("EncodedImage", (("blob", "Blob"), ("media_type", "MediaType"))),
+    _POINTS: ("Points2D", (("positions", "Position2D"), ("radii", "Radius"), ("colors", "Color"), ("labels", "Text"))),
+    _STRIPS_2D: ("LineStrips2D", (("strips", "LineStrip2D"), ("radii", "Radius"), ("colors", "Color"))),
+    _STRIPS_3D: ("LineStrips3D", (("strips", "LineStrip3D"), ("colors", "Color"))),
+}
+
+
+def _values(kind: str, items: list) -> dict[str, pa.Array]:
+    """The component values of the logged items (one per row with data: a value, a JPEG, or a list of shapes),
+    all rows' values in one array per component, and how many each row holds."""
+    if kind == _SERIES:
+        return {"scalars": pa.array(np.asarray(items, np.float64))}, [1] * len(items)
+    if kind == _IMAGE:
+        sizes = np.fromiter((len(b) for b in items), np.int64, len(items))
+        offsets = pa.array(np.concatenate([[0], np.cumsum(sizes)]).astype(np.int32))
+        data = pa.array(np.frombuffer(b"".join(items), np.uint8))
+        blob = pa.ListArray.from_arrays(offsets, data, type=pa.list_(pa.field("item", pa.uint8(), nullable=False)))
+        return {"blob": blob, "media_type": pa.array(["image/jpeg"] * len(items), pa.string())}, [1] * len(items)
+    flat = [it for row in items for it in row]
+    out = {"colors": _rgba([c for _, _, c in flat])}
+    if kind == _POINTS:
+        xy = pa.array(np.array([p for p, _, _ in flat], np.float32).reshape(-1))
+        out.update(positions=pa.FixedSizeListArray.from_arrays(xy, type=pa.list_(pa.field("item", pa.float32(),
+                                                                                          nullable=False), 2)),
+                   radii=pa.array(np.full(len(flat), 4.0, np.float32)), labels=pa.array([lab for _, lab, _ in flat],
+                                                                                          pa.string()))
+    else:
+        batch = rr.components.LineStrip3DBatch if kind == _STRIPS_3D else rr.components.LineStrip2DBatch
+        out["strips"] = _strips_column([st for st, _, _ in flat], batch)
+        if kind == _STRIPS_2D:
+            out["radii"] = pa.array(np.full(len(flat), 1.5, np.float32))
+    return out, [len(row) for row in items]
+
+
+def _component_fields(path: str, kind: str, rows: list) -> list[tuple[pa.Field, pa.Array]]:
+    """One entity's component columns over a batch's rows (an item or None per row: None is no data in that row):
+    the Arrow columns ``send_columns`` makes of the archetype's ``columns()`` (a test compares them), in one list a
+    row."""
+    have = [k for k, item in enumerate(rows) if item is not None]
+    if not have:
+        return []
+    values, lengths = _values(kind, [rows[k] for k in have])
+    sizes = np.zeros(len(rows), np.int32)
+    sizes[have] = lengths
+    offsets = pa.array(np.concatenate([[0], np.cumsum(sizes)]).astype(np.int32))
+    mask = None
+    if len(have) < len(rows):    # an empty list (no shapes in that row) is data; only rows without an item are null
+        missing = np.ones(len(rows), bool)
+        missing[have] = False
+        mask = pa.array(missing)
+    out = []
+    for field, name in _component_names(path, kind):
+        arr = pa.ListArray.from_arrays(offsets, values[field], mask=mask)
+        out.append((_field(path, kind, name, arr.type), arr))
+    return out
+
+
+@functools.lru_cache(maxsize=None)
+def _component_names(path: str, kind: str) -> tuple[tuple[str, str], ...]:
+    archetype, components = _COMPONENTS[kind]
+    return tuple((field, f"{archetype}:{field}") for field, _ in components)
+
+
+@functools.lru_cache(maxsize=None)
+def _field(path: str, kind: str, component: str, type_: pa.DataType) -> pa.Field:
+    """The record batch's column of one entity's component, with the Rerun metadata that names them."""
+    archetype, components = _COMPONENTS[kind]
+    ctype = dict((f"{archetype}:{f}", t) for f, t in components)[component]
+    meta = {b"rerun:kind": b"data", b"rerun:entity_path": path.encode(),
+            b"rerun:archetype": f"rerun.archetypes.{archetype}".encode(), b"rerun:component": component.encode(),
+            b"rerun:component_type": f"rerun.components.{ctype}".encode()}
+    return pa.field(f"/{path}:{component}", type_, metadata=meta)
+
+
+def _record_batch(indexes: list[tuple[str, pa.Array]], components: list[tuple[pa.Field, pa.Array]]) -> pa.RecordBatch:
+    fields = [pa.field(name, arr.type, metadata={**_INDEX, b"rerun:index_name": name.encode()})
+              for name, arr in indexes] + [f for f, _ in components]
+    return pa.RecordBatch.from_arrays([arr for _, arr in indexes] + [a for _, a in components],
+                                      schema=pa.schema(fields))
+
+
+def _duration_ns(seconds) -> pa.Array:
+    """A duration(ns) index column from seconds, rounded to the ns as ``set_time(duration=...)`` does."""
+    return pa.array(np.rint(np.asarray(seconds, np.float64) * 1e9).astype(np.int64), pa.duration("ns"))
+
+
 class RunLog:
-    """One Rerun recording of a run."""
+    """One Rerun recording of a run.
+
+    Per frame the loop only files what it logs (``set_frame`` starts a frame's row; ``log_image``, ``log_markers``,
+    ``log_linkage``, ``log_scalar`` fill it; ``log_telemetry`` adds a sample). Every :data:`FLUSH_EVERY` frames the
+    rows and the telemetry go to one sender thread, which encodes raw images and sends all of them as two record
+    batches (frame-indexed, and telemetry on its own timelines): each SDK call costs ~0.2-0.6 ms whatever it
+    carries, so one call a batch instead of one an entity and a frame. ``sender_cpu_s``: that thread's CPU, a
+    frame (each batch's share, for rig's CPU figure).
+    """
 
     def __init__(self, *, path: str | Path | None = None, spawn: bool = False, connect_url: str | None = None,
-                 recording_id: str | None = None, image_every: int = 1, jpeg_quality: int | None = 80,
+                 recording_id: str | None = None, image_every: int = 1, jpeg_quality: int = 80,
                  max_image_backlog: int = 30, skip_when_behind: bool = False) -> None:
         self.rec = rr.RecordingStream("rig", recording_id=recording_id, send_properties=False)
         self.image_every = max(0, int(image_every))
-        self.jpeg_quality = jpeg_quality
+        self.jpeg_quality = int(jpeg_quality)
         self._viewer: subprocess.Popen | None = None
         sinks = []
         if path is not None:
@@ -208,18 +321,19 @@ class RunLog:
             self.rec.set_sinks(*sinks, default_blueprint=blueprint())
         self._images = 0
         self.images_logged = 0
-        # Images waiting for the encoder thread. When it falls this far behind: a real-time run skips the image
-        # (counted in images_skipped: the acquisition loop never waits for Rerun), a --fast run waits.
+        # Images not sent yet. When the sender falls this far behind: a real-time run leaves the image out (counted
+        # in images_skipped: the acquisition loop never waits for Rerun), a --fast run waits.
         self.max_image_backlog = max(1, int(max_image_backlog))
         self.skip_when_behind = bool(skip_when_behind)
         self.images_skipped = 0
-        self._image_pool: ThreadPoolExecutor | None = None
-        self._image_jobs: deque = deque()
+        self._pool: ThreadPoolExecutor | None = None
+        self._jobs: deque = deque()          # (future, images in it), oldest first
         self._frame_nr, self._t_s = 0, 0.0
-        self._series: dict[str, tuple[list, list, list]] = {}       # path -> frame numbers, times, values
+        self._rows: list[tuple[int, float, dict]] = []      # this batch: (frame, time, {path: (kind, item)})
+        self._row: dict | None = None
+        self._row_images = 0
         self._telemetry: tuple[list, list, list, list, list] = ([], [], [], [], [])
-        # path -> {"frames", "times", "items" (per frame: list of (position|strip, label, color))}
-        self._shapes: dict[str, dict] = {}
+        self.sender_cpu_s: dict[int, float] = {}            # frame -> its share of the sender thread's CPU
 
     def _spawn_viewer(self) -> str:
         exe = check_spawn()
@@ -241,155 +355,147 @@ class RunLog:
 
     # -- per frame -------------------------------------------------------------------------------------------
     def set_frame(self, frame_nr: int, t_s: float) -> None:
+        """Start the row of frame ``frame_nr`` at ``t_s`` (s); every FLUSH_EVERY rows go to the sender first."""
+        if len(self._rows) >= FLUSH_EVERY:
+            self._flush()
         self._frame_nr, self._t_s = int(frame_nr), float(t_s)
-        self.rec.set_time("frame", sequence=self._frame_nr)
-        self.rec.set_time("time", duration=self._t_s)
-        self._send_next()
+        self._row = {}
+        self._rows.append((self._frame_nr, self._t_s, self._row))
 
-    def log_image(self, image: np.ndarray, encoded: bytes | None = None) -> bool:
+    def _current(self) -> dict:
+        if self._row is None:      # logged before any set_frame: frame 0 at time 0
+            self.set_frame(self._frame_nr, self._t_s)
+        return self._row
+
+    def log_image(self, image: np.ndarray | None, encoded: bytes | None = None) -> bool:
         """The camera frame, every ``image_every``-th call; True if this one was logged. ``encoded``: the camera's
-        own JPEG bytes (MJPG), logged as they are; else the BGR ``image`` is JPEG-encoded in a worker thread."""
+        own JPEG bytes (MJPG), logged as they are; else the BGR ``image`` is JPEG-encoded by the sender thread."""
         due = self.image_every > 0 and self._images % self.image_every == 0
         self._images += 1
         if not due:
             return False
-        if encoded is None and not self.jpeg_quality:
-            self.rec.log(IMAGE, rr.Image(image, color_model="BGR"))
-            self.images_logged += 1
-            return True
-        # sent by a worker thread, with explicit times (timelines are per thread), in frame order
-        if self._image_pool is None:
-            self._image_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rig-rerun-images")
-        while self._image_jobs and self._image_jobs[0].done():
-            self._image_jobs.popleft().result()
-        if len(self._image_jobs) >= self.max_image_backlog:
+        self._reap()
+        while self._row_images + sum(n for _, n in self._jobs) >= self.max_image_backlog and self._jobs:
             if self.skip_when_behind:
                 self.images_skipped += 1
                 return False
-            self._image_jobs.popleft().result()
-        self._image_jobs.append(self._image_pool.submit(self._send_jpeg, None if encoded is not None else image,
-                                                        encoded, self._frame_nr, self._t_s))
+            job, _ = self._jobs.popleft()
+            job.result()
+        row = self._current()
+        self._row_images += IMAGE not in row
+        row[IMAGE] = (_IMAGE, bytes(encoded) if encoded is not None else image)
         self.images_logged += 1
         return True
 
-    def _send_jpeg(self, image: np.ndarray | None, jpeg: bytes | None, frame_nr: int, t_s: float) -> None:
-        if jpeg is None:
-            import cv2
-            ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(self.jpeg_quality)])
-            if not ok:
-                return
-            jpeg = buf.tobytes()
-        self.rec.send_columns(IMAGE, indexes=[rr.TimeColumn("frame", sequence=[frame_nr]),
-                                              rr.TimeColumn("time", duration=[t_s])],
-                              columns=rr.EncodedImage.columns(blob=[bytes(jpeg)], media_type=["image/jpeg"]))
-
-    def _add_shapes(self, path: str, kind: str, items: list) -> None:
-        buf = self._shapes.setdefault(path, {"kind": kind, "frames": [], "times": [], "items": []})
-        buf["frames"].append(self._frame_nr)
-        buf["times"].append(self._t_s)
-        buf["items"].append(items)
+    def _add(self, path: str, kind: str, item) -> None:
+        self._current()[path] = (kind, item)
 
     def log_markers(self, markers_px: dict[str, tuple[float, float]]) -> None:
-        """Detected markers of the current frame (buffered), labelled and coloured by name."""
-        self._add_shapes("rig/camera/markers", "points",
-                         [(markers_px[n], n, MARKER_COLORS[n]) for n in MARKER_COLORS if n in markers_px])
+        """Detected markers of the current frame, labelled and coloured by name."""
+        self._add("rig/camera/markers", _POINTS,
+                  [(markers_px[n], n, MARKER_COLORS[n]) for n in MARKER_COLORS if n in markers_px])
 
     def log_linkage(self, path: str, strips: list[np.ndarray], color) -> None:
-        """Line strips of the current frame (buffered): pixels (N, 2) under ``rig/camera``, plane-frame mm under
+        """Line strips of the current frame: pixels (N, 2) under ``rig/camera``, plane-frame mm under
         ``rig/linkage`` (given as (x, y), drawn at z = 0). Non-finite strips are left out."""
         strips = [np.asarray(s, dtype=np.float32) for s in strips if s is not None and len(s) >= 2
                   and np.all(np.isfinite(s))]
         if path.startswith("rig/linkage"):
-            self._add_shapes(path, "strips3d", [(st, None, color) for st in strips_3d(strips)])
+            self._add(path, _STRIPS_3D, [(st, None, color) for st in strips_3d(strips)])
         else:
-            self._add_shapes(path, "strips", [(st, None, color) for st in strips])
+            self._add(path, _STRIPS_2D, [(st, None, color) for st in strips])
 
     def log_scalar(self, path: str, value: float | None) -> None:
-        """A value of a time series at the current frame (buffered; see the module docstring)."""
-        if value is not None and np.isfinite(value):
-            frames, times, values = self._series.setdefault(path, ([], [], []))
-            frames.append(self._frame_nr)
-            times.append(self._t_s)
-            values.append(float(value))
+        """A value of a time series at the current frame (non-finite values are not logged)."""
+        if value is not None and math.isfinite(value):
+            self._add(path, _SERIES, float(value))
 
-    def flush_series(self) -> None:
-        """Send everything buffered (markers, linkages, series, telemetry) as columns."""
-        for _, key in self._buffered():
-            self._send(key)
+    # -- the sender ------------------------------------------------------------------------------------------
+    def _reap(self) -> None:
+        """Drop the sent batches (a sender error surfaces here, in the loop)."""
+        while self._jobs and self._jobs[0][0].done():
+            self._jobs.popleft()[0].result()
 
-    def _buffered(self) -> list[tuple[int, tuple[str, str]]]:
-        """(rows buffered, entity) of every entity with rows to send."""
-        return ([(len(values), ("series", p)) for p, (_, _, values) in self._series.items() if values]
-                + [(len(buf["frames"]), ("shapes", p)) for p, buf in self._shapes.items() if buf["frames"]]
-                + ([(len(self._telemetry[0]), ("telemetry", ""))] if self._telemetry[0] else []))
+    def _flush(self) -> None:
+        """Hand the rows and the telemetry filed so far to the sender thread."""
+        rows, tel = self._rows, self._telemetry
+        if not rows and not tel[0]:
+            return
+        self._rows, self._row, self._telemetry = [], None, ([], [], [], [], [])
+        n_images, self._row_images = self._row_images, 0
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rig-rerun-sender")
+        self._reap()
+        self._jobs.append((self._pool.submit(self._send, rows, tel), n_images))
 
-    def _send_next(self) -> None:
-        """At most one entity's columns a frame: the fullest, once it holds ``SEND_EVERY`` frames. Each entity goes
-        out every ~30 frames in one call, the entities at different frames (they fall out of step by themselves),
-        so no frame carries the whole flush (8-15 ms of CPU at once when all were sent every 30th frame)."""
-        n, key = max(self._buffered(), default=(0, None))
-        if n >= SEND_EVERY:
-            self._send(key)
+    def _send(self, rows: list, tel: tuple) -> None:
+        t_cpu = time.thread_time()
+        if rows:
+            paths: dict[str, str] = {}
+            for _, _, row in rows:
+                for path, (kind, _) in row.items():
+                    paths.setdefault(path, kind)
+            components = []
+            for path, kind in paths.items():
+                items = [row[path][1] if path in row else None for _, _, row in rows]
+                if kind == _IMAGE:
+                    items = [self._jpeg(it) for it in items]
+                components += _component_fields(path, kind, items)
+            if components:
+                rr.send_record_batch(_record_batch([("frame", pa.array([f for f, _, _ in rows], pa.int64())),
+                                                    ("time", _duration_ns([t for _, t, _ in rows]))], components),
+                                     recording=self.rec)
+        t, dev, pos, tgt, out = tel
+        if t:
+            components = []
+            for path, values in (("rig/actuator/position", pos), ("rig/actuator/target", tgt),
+                                 ("rig/actuator/output", out)):
+                components += _component_fields(path, _SERIES, values)
+            rr.send_record_batch(_record_batch([("time", _duration_ns(t)), ("device_time", _duration_ns(dev))],
+                                               components), recording=self.rec)
+        if rows:
+            share = (time.thread_time() - t_cpu) / len(rows)
+            for frame, _, _ in rows:
+                self.sender_cpu_s[frame] = self.sender_cpu_s.get(frame, 0.0) + share
 
-    def _send(self, key: tuple[str, str]) -> None:
-        kind, path = key
-        if kind == "series":
-            frames, times, values = self._series[path]
-            if values:
-                self.rec.send_columns(path, indexes=[rr.TimeColumn("frame", sequence=frames),
-                                                     duration_column("time", times)],
-                                      columns=rr.Scalars.columns(scalars=values))
-                frames.clear(), times.clear(), values.clear()
-        elif kind == "shapes":
-            buf = self._shapes[path]
-            if not buf["frames"]:
-                return
-            lengths = [len(items) for items in buf["items"]]
-            flat = [it for items in buf["items"] for it in items]
-            colors = np.array([c for _, _, c in flat], np.uint8).reshape(-1, 3)
-            if buf["kind"] == "points":
-                cols = rr.Points2D.columns(positions=np.array([p for p, _, _ in flat], np.float32).reshape(-1, 2),
-                                           labels=[lab for _, lab, _ in flat], colors=colors,
-                                           radii=np.full(len(flat), 4.0, np.float32))
-            elif buf["kind"] == "strips3d":
-                cols = rr.LineStrips3D.columns(strips=_strips_column([st for st, _, _ in flat],
-                                                                     rr.components.LineStrip3DBatch), colors=colors)
-            else:
-                cols = rr.LineStrips2D.columns(strips=_strips_column([st for st, _, _ in flat],
-                                                                     rr.components.LineStrip2DBatch), colors=colors,
-                                               radii=np.full(len(flat), 1.5, np.float32))
-            self.rec.send_columns(path, indexes=[rr.TimeColumn("frame", sequence=buf["frames"]),
-                                                 duration_column("time", buf["times"])],
-                                  columns=cols.partition(lengths))
-            buf["frames"], buf["times"], buf["items"] = [], [], []
-        else:
-            t, dev, pos, tgt, out = self._telemetry
-            if t:
-                idx = [duration_column("time", t), duration_column("device_time", dev)]
-                for name, values in (("rig/actuator/position", pos), ("rig/actuator/target", tgt),
-                                     ("rig/actuator/output", out)):
-                    self.rec.send_columns(name, indexes=idx, columns=rr.Scalars.columns(scalars=values))
-                for lst in self._telemetry:
-                    lst.clear()
+    def _jpeg(self, image) -> bytes | None:
+        """The camera's JPEG as it is, a raw BGR frame JPEG-encoded (``jpeg_quality``), None for none."""
+        if image is None or isinstance(image, bytes):
+            return image
+        import cv2
+        ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
+        return buf.tobytes() if ok else None
+
+    def flush(self) -> None:
+        """Send everything filed so far and wait until it is sent."""
+        self._flush()
+        while self._jobs:
+            self._jobs.popleft()[0].result()
 
     # -- telemetry and events ----------------------------------------------------------------------------------
     def log_telemetry(self, t_s: float, device_t_s: float, position_mm: float, target_mm: float, output: float) -> None:
-        """One telemetry sample on the ``time`` and ``device_time`` timelines (not on ``frame``); buffered."""
+        """One telemetry sample on the ``time`` and ``device_time`` timelines (not on ``frame``); sent with the
+        next batch."""
         for lst, v in zip(self._telemetry, (t_s, device_t_s, position_mm, target_mm, output)):
             lst.append(float(v))
 
     def log_event(self, t_s: float, kind: str, detail: str | dict = "", level: str = "INFO") -> None:
-        """One event as one JSON object: {"kind", "message", ...the event's fields} (the dataset's detail + kind)."""
+        """One event as one JSON object: {"kind", "message", ...the event's fields} (the dataset's detail + kind),
+        at once, on the ``time`` timeline and at the current frame."""
+        self.rec.set_time("frame", sequence=self._frame_nr)
         self.rec.set_time("time", duration=float(t_s))
         self.rec.log("rig/events", rr.TextLog(json_text({"kind": kind, **event_detail(detail)}), level=level))
 
     def close(self, hurry: bool = False) -> None:
-        """Send what is buffered and close the sinks; ``hurry`` (a second signal) drops what is still queued."""
+        """Send what is filed and close the sinks; ``hurry`` (a second signal) drops what is not sent yet."""
         try:
-            if self._image_pool is not None:
-                self._image_pool.shutdown(wait=not hurry, cancel_futures=hurry)
             if not hurry:
-                self.flush_series()
+                self._flush()
+            if self._pool is not None:
+                self._pool.shutdown(wait=not hurry, cancel_futures=hurry)
+            if not hurry:
+                while self._jobs:
+                    self._jobs.popleft()[0].result()
             dead = self._viewer is not None and self._viewer.poll() is not None
             self.rec.flush(timeout_sec=0.5 if hurry or dead else 60.0)   # a loaded machine writes slowly
             if dead:

@@ -812,8 +812,11 @@ class Runner:
             self.writer.sync()
         except Exception:  # noqa: BLE001 - close() reports a failed write
             pass
-        if self.cpu_s:   # rig's own CPU a frame: the loop thread's, its read (grabber) and image write (a worker)
-            cpu = np.array([c + self.writer.image_cpu_s.get(f, 0.0) for f, c in self.cpu_s.items()]) * 1000
+        if self.cpu_s:   # rig's own CPU a frame: the loop thread's, its read (grabber), its image write (a worker)
+            # and its share of the Rerun sender's batch (rig.data._rerun: FLUSH_EVERY frames a batch)
+            sender = self.log.sender_cpu_s
+            cpu = np.array([c + self.writer.image_cpu_s.get(f, 0.0) + sender.get(f, 0.0)
+                            for f, c in self.cpu_s.items()]) * 1000
             summary.update(cpu_ms_median=float(np.median(cpu)), cpu_ms_p95=float(np.percentile(cpu, 95)))
             if getattr(self, "_process_cpu_s", None) is not None and self.frames:
                 # everything the process spent (Rerun's encoder and its own threads, table writes, ...) but the
