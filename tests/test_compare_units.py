@@ -274,18 +274,15 @@ def test_truth_of_theta1_alone_is_a_sim_run():
     assert t is not None and t["theta1"]["frames"] == 2 and t["theta1"]["max_abs_error_deg"] == 0.5
 
 
-def test_the_model_pose_of_the_last_frame_is_kept_and_only_for_the_same_design_and_angle():
-    from rig.run._compare import model_pose
-    first = model_pose(DESIGN, 21.0)
-    assert model_pose(DESIGN, 21.0) is first                   # the frame's second question: the kept pose
-    assert math.degrees(float(first.theta2)) == pytest.approx(independent_pose_deg(21.0)[0], abs=1e-7)
+def test_the_models_angles_at_the_measured_theta1_are_the_independent_models_and_follow_the_design():
+    for th1 in (0.5, 21.0, 22.0, 35.0):
+        _, th2, th3, flags = model_angles_deg(DESIGN, CRANK, None, th1)
+        assert not flags and th2 == pytest.approx(independent_pose_deg(th1)[0], abs=1e-7)
+        assert th3 == pytest.approx(independent_pose_deg(th1)[1], abs=1e-7)
     other = DESIGN.with_variables([getattr(DESIGN, k) + (1.0 if k == "phi2" else 0.0)
                                    for k in ("d1", "d2", "d3", "d4", "phi1", "phi2", "phi3", "phi4")])
-    moved = model_pose(other, 21.0)                            # same angle, another design: solved again
-    assert moved is not first and math.degrees(float(moved.theta2)) == pytest.approx(
-        math.degrees(float(first.theta2)) + 1.0, abs=1e-7)
-    assert math.degrees(float(model_pose(DESIGN, 22.0).theta2)) == pytest.approx(independent_pose_deg(22.0)[0],
-                                                                                 abs=1e-7)
+    assert model_angles_deg(other, CRANK, None, 21.0)[1] == pytest.approx(
+        model_angles_deg(DESIGN, CRANK, None, 21.0)[1] + 1.0, abs=1e-7)     # another design: its own angles
 
 
 def test_a_model_whose_second_loop_alone_cannot_close_is_flagged():

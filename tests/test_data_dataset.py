@@ -343,3 +343,33 @@ def test_frames_are_stored_losslessly_as_bmp_or_png(tmp_path, fmt, level):
     w.close("complete")
     ds = open_dataset(tmp_path / "ds")
     assert ds.frames.loc[0, "image"] == f"frames/000000.{fmt}" and np.array_equal(ds.read_image(0), _image(0))
+
+
+def test_the_model_overlay_is_drawn_by_the_sender_at_each_frames_theta1_in_mm_and_in_pixels(tmp_path):
+    # log_model files θ1; the sender solves the batch's poses at once and reprojects them: the same strips as the
+    # pose at that θ1 alone and Calibration.plane_to_pixel; a θ1 the design cannot reach draws nothing
+    import math
+
+    from rig.data._rerun import FLUSH_EVERY
+    from rig.model import forward, load_design
+    from rig.sim._render import default_sim_calibration
+    design, cal = load_design(), default_sim_calibration()
+    log = RunLog(path=tmp_path / "r.rrd")
+    log.log_static(run_info={}, calibration=cal, design=design)
+    angles = [0.0, 5.5, 21.0, 179.0, 33.3] * (FLUSH_EVERY // 5 + 1)
+    for i, th1 in enumerate(angles):
+        log.set_frame(i, i / 60)
+        log.log_model(th1)
+    log.close()
+    cells = _logged(tmp_path / "r.rrd")
+    mm, px = cells[("/rig/linkage/model", "LineStrips3D:strips")], cells[("/rig/camera/model_linkage",
+                                                                          "LineStrips2D:strips")]
+    assert len(mm) == len(px) == len(angles) - angles.count(179.0)
+    for key, (strips, _) in mm.items():
+        frame = key[0]
+        pose = forward(design, math.radians(angles[frame]), check=False)
+        chain = np.array([pose.points[n] for n in ("J1", "J2", "J3", "TIP")]).reshape(4, 2)
+        assert np.allclose(np.array(strips[0])[:, :2], chain, atol=1e-5) and np.allclose(np.array(strips[0])[:, 2], 0)
+        assert np.allclose(np.array(strips[1])[:, :2], np.array([pose.points["C1A"], pose.points["C1B"]]).reshape(2, 2),
+                           atol=1e-5)
+        assert np.allclose(np.array(px[key][0][0]), cal.plane_to_pixel(chain), atol=1e-3)

@@ -186,8 +186,8 @@ Images: `recording.rrd` holds every `recording.rerun_image_every`-th frame (defa
 acquisition thread; the lossless frames are in `frames/`. A real-time run whose Rerun sender falls 30 images behind
 leaves images out rather than stall acquisition (`counts.rerun_images_skipped`). `replay.rrd` holds at most 300
 images (every k-th frame); its markers, linkages and series are in every frame. The live recording goes out in
-batches of 15 frames (Arrow record batches: a row per frame, null where an entity has nothing in that frame, e.g.
-a NaN angle), so a live viewer sees a frame about a quarter of a second late.
+batches of 30 frames (Arrow record batches: a row per frame, null where an entity has nothing in that frame, e.g.
+a NaN angle), so a live viewer sees a frame about half a second late.
 """
 
 

@@ -20,7 +20,7 @@ the acquisition thread. The loop only files each frame's image, markers, linkage
 every :data:`FLUSH_EVERY` frames one sender thread sends them as two Arrow record batches (one on the frame
 timelines, one for the telemetry), built here column by column with the SDK's component types and metadata
 (``send_record_batch``). Each SDK call costs ~0.2-0.6 ms of CPU whatever it carries: one an entity and a frame had
-cost ~1 ms a frame, the batches ~0.3 ms. A live viewer sees a frame about a quarter of a second late.
+cost ~1 ms a frame, the batches ~0.3 ms. A live viewer sees a frame about half a second late.
 """
 
 from __future__ import annotations
@@ -43,6 +43,7 @@ import rerun.blueprint as rrb
 
 from rig._jsonable import json_text, jsonable
 from rig.data._writer import event_detail
+from rig.model import forward
 
 MARKER_COLORS = {"J1": (255, 80, 80), "J2": (80, 220, 80), "J3": (80, 160, 255), "TIP": (255, 200, 0)}
 MEASURED_COLOR = (0, 255, 255)
@@ -124,19 +125,20 @@ def log_camera(rec: rr.RecordingStream, calibration) -> bool:
 
 #: Frames a batch holds: every FLUSH_EVERY frames the loop hands their rows (image, markers, linkages, series) and
 #: the telemetry since the last batch to the sender thread, which sends them as one record batch each. The live
-#: viewer sees a frame about FLUSH_EVERY / fps late (0.25 s at 60 fps).
-FLUSH_EVERY = 15
+#: viewer sees a frame about FLUSH_EVERY / fps late (0.5 s at 60 fps).
+FLUSH_EVERY = 30
 
 
 def _strips_column(strips: list[np.ndarray], batch) -> pa.Array:
     """Line strips (each (N, 2) or (N, 3) float32) as one Arrow list array of ``batch``'s type: what the SDK builds
-    strip by strip (~15 µs each, 120 strips a flush), in one concatenation."""
+    strip by strip (~15 µs each), in one concatenation, built directly in that type."""
     dim = 3 if batch is rr.components.LineStrip3DBatch else 2
     lengths = np.fromiter((len(s) for s in strips), np.int32, len(strips))
     offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int32)
     flat = np.concatenate(strips).astype(np.float32).reshape(-1) if strips else np.zeros(0, np.float32)
-    points = pa.FixedSizeListArray.from_arrays(pa.array(flat, pa.float32()), dim)
-    return pa.ListArray.from_arrays(pa.array(offsets), points).cast(batch._ARROW_DATATYPE)
+    outer = batch._ARROW_DATATYPE
+    points = pa.FixedSizeListArray.from_arrays(pa.array(flat), type=outer.value_type)
+    return pa.ListArray.from_arrays(pa.array(offsets), points, type=outer)
 
 
 def duration_column(timeline: str, seconds) -> rr.TimeColumn:
@@ -191,7 +193,15 @@ def _free_port() -> int:
 
 
 _INDEX = {b"rerun:kind": b"index"}
-_SERIES, _POINTS, _STRIPS_2D, _STRIPS_3D, _IMAGE = "series", "points", "strips", "strips3d", "image"
+_SERIES, _POINTS, _STRIPS_2D, _STRIPS_3D, _IMAGE, _MODEL = "series", "points", "strips", "strips3d", "image", "model"
+_MODEL_POINTS = ("J1", "J2", "J3", "TIP", "C1A", "C1B", "C2A", "C2B")
+
+
+def _strip_items(kind: str, strips: list, color) -> list:
+    """Finite strips of two points or more, as float32 (x, y) (or at z = 0 for the plane frame), with ``color``."""
+    strips = [np.asarray(s, dtype=np.float32) for s in strips if s is not None and len(s) >= 2
+              and np.all(np.isfinite(s))]
+    return [(st, None, color) for st in (strips_3d(strips) if kind == _STRIPS_3D else strips)]
 
 
 def _rgba(colors) -> pa.Array:
@@ -217,7 +227,8 @@ def _values(kind: str, items: list) -> dict[str, pa.Array]:
     if kind == _IMAGE:
         sizes = np.fromiter((len(b) for b in items), np.int64, len(items))
         offsets = pa.array(np.concatenate([[0], np.cumsum(sizes)]).astype(np.int32))
-        data = pa.array(np.frombuffer(b"".join(items), np.uint8))
+        joined = b"".join(items)
+        data = pa.Array.from_buffers(pa.uint8(), len(joined), [None, pa.py_buffer(joined)])   # no copy
         blob = pa.ListArray.from_arrays(offsets, data, type=pa.list_(pa.field("item", pa.uint8(), nullable=False)))
         return {"blob": blob, "media_type": pa.array(["image/jpeg"] * len(items), pa.string())}, [1] * len(items)
     flat = [it for row in items for it in row]
@@ -244,10 +255,13 @@ def _component_fields(path: str, kind: str, rows: list) -> list[tuple[pa.Field, 
     if not have:
         return []
     values, lengths = _values(kind, [rows[k] for k in have])
-    sizes = np.zeros(len(rows), np.int32)
-    sizes[have] = lengths
-    offsets = pa.array(np.concatenate([[0], np.cumsum(sizes)]).astype(np.int32))
     mask = None
+    if len(have) == len(rows) and kind in (_SERIES, _IMAGE):      # one value a row, in every row
+        offsets = _unit_offsets(len(rows))
+    else:
+        sizes = np.zeros(len(rows), np.int32)
+        sizes[have] = lengths
+        offsets = pa.array(np.concatenate([[0], np.cumsum(sizes)]).astype(np.int32))
     if len(have) < len(rows):    # an empty list (no shapes in that row) is data; only rows without an item are null
         missing = np.ones(len(rows), bool)
         missing[have] = False
@@ -257,6 +271,11 @@ def _component_fields(path: str, kind: str, rows: list) -> list[tuple[pa.Field, 
         arr = pa.ListArray.from_arrays(offsets, values[field], mask=mask)
         out.append((_field(path, kind, name, arr.type), arr))
     return out
+
+
+@functools.lru_cache(maxsize=64)
+def _unit_offsets(n: int) -> pa.Array:
+    return pa.array(np.arange(n + 1, dtype=np.int32))
 
 
 @functools.lru_cache(maxsize=None)
@@ -343,8 +362,10 @@ class RunLog:
         return f"rerun+http://127.0.0.1:{port}/proxy"
 
     # -- static ----------------------------------------------------------------------------------------------
-    def log_static(self, *, run_info: dict, calibration=None) -> None:
-        """The run's description (JSON at ``rig/info``), the series styles, and the camera (Pinhole + pose)."""
+    def log_static(self, *, run_info: dict, calibration=None, design=None) -> None:
+        """The run's description (JSON at ``rig/info``), the series styles, and the camera (Pinhole + pose);
+        ``design`` and a plane ``calibration``: what :meth:`log_model` draws the model with."""
+        self._calibration, self._design = calibration, design
         self.rec.log("rig/info", rr.TextDocument(json.dumps(jsonable(run_info), indent=2, default=str),
                                                  media_type=rr.MediaType.TEXT), static=True)
         log_camera(self.rec, calibration)
@@ -392,18 +413,20 @@ class RunLog:
 
     def log_markers(self, markers_px: dict[str, tuple[float, float]]) -> None:
         """Detected markers of the current frame, labelled and coloured by name."""
-        self._add("rig/camera/markers", _POINTS,
-                  [(markers_px[n], n, MARKER_COLORS[n]) for n in MARKER_COLORS if n in markers_px])
+        self._add(MARKERS, _POINTS, markers_px)
 
-    def log_linkage(self, path: str, strips: list[np.ndarray], color) -> None:
+    def log_linkage(self, path: str, strips: list, color) -> None:
         """Line strips of the current frame: pixels (N, 2) under ``rig/camera``, plane-frame mm under
         ``rig/linkage`` (given as (x, y), drawn at z = 0). Non-finite strips are left out."""
-        strips = [np.asarray(s, dtype=np.float32) for s in strips if s is not None and len(s) >= 2
-                  and np.all(np.isfinite(s))]
-        if path.startswith("rig/linkage"):
-            self._add(path, _STRIPS_3D, [(st, None, color) for st in strips_3d(strips)])
-        else:
-            self._add(path, _STRIPS_2D, [(st, None, color) for st in strips])
+        self._add(path, _STRIPS_3D if path.startswith("rig/linkage") else _STRIPS_2D, (strips, color))
+
+    def log_model(self, theta1_deg: float) -> None:
+        """The model at joint-1 angle ``theta1_deg``, drawn by the sender (all the batch's frames in one call):
+        J1-J2-J3-TIP and both couplers in mm on the plane (``rig/linkage/model``) and reprojected onto the image
+        (``rig/camera/model_linkage``). Needs the design and a plane calibration (:meth:`log_static`)."""
+        if getattr(self, "_design", None) is not None and getattr(self._calibration, "plane", None) is not None \
+                and math.isfinite(theta1_deg):
+            self._current()[_MODEL] = (_MODEL, float(theta1_deg))
 
     def log_scalar(self, path: str, value: float | None) -> None:
         """A value of a time series at the current frame (non-finite values are not logged)."""
@@ -431,15 +454,8 @@ class RunLog:
     def _send(self, rows: list, tel: tuple) -> None:
         t_cpu = time.thread_time()
         if rows:
-            paths: dict[str, str] = {}
-            for _, _, row in rows:
-                for path, (kind, _) in row.items():
-                    paths.setdefault(path, kind)
             components = []
-            for path, kind in paths.items():
-                items = [row[path][1] if path in row else None for _, _, row in rows]
-                if kind == _IMAGE:
-                    items = [self._jpeg(it) for it in items]
+            for path, kind, items in self._entities(rows):
                 components += _component_fields(path, kind, items)
             if components:
                 rr.send_record_batch(_record_batch([("frame", pa.array([f for f, _, _ in rows], pa.int64())),
@@ -457,6 +473,43 @@ class RunLog:
             share = (time.thread_time() - t_cpu) / len(rows)
             for frame, _, _ in rows:
                 self.sender_cpu_s[frame] = self.sender_cpu_s.get(frame, 0.0) + share
+
+    def _entities(self, rows: list):
+        """(entity, kind, items: one a row or None) of a batch, what each row filed turned into what is drawn."""
+        paths: dict[str, str] = {}
+        for _, _, row in rows:
+            for path, (kind, _) in row.items():
+                paths.setdefault(path, kind)
+        for path, kind in paths.items():
+            filed = [row[path][1] if path in row else None for _, _, row in rows]
+            if kind == _MODEL:
+                yield from self._model(filed)
+            elif kind == _IMAGE:
+                yield path, kind, [self._jpeg(it) for it in filed]
+            elif kind == _POINTS:
+                yield path, kind, [None if m is None else [(m[n], n, MARKER_COLORS[n]) for n in MARKER_COLORS
+                                                           if n in m] for m in filed]
+            elif kind in (_STRIPS_2D, _STRIPS_3D):
+                yield path, kind, [None if it is None else _strip_items(kind, *it) for it in filed]
+            else:
+                yield path, kind, filed
+
+    def _model(self, theta1_deg: list):
+        """The model linkage (J1-J2-J3-TIP and both couplers) at each row's θ1, in mm and reprojected: the poses
+        of the whole batch in one vectorised call, their points in one projection."""
+        have = [k for k, v in enumerate(theta1_deg) if v is not None]
+        pose = forward(self._design, np.radians([theta1_deg[k] for k in have]), check=False)
+        pts = np.stack([pose.points[n] for n in _MODEL_POINTS], axis=1).reshape(len(have), len(_MODEL_POINTS), 2)
+        ok = np.all(np.isfinite(pts), axis=(1, 2))     # a θ1 the design cannot reach: no model that frame
+        px = np.full_like(pts, np.nan)
+        if ok.any():
+            px[ok] = self._calibration.plane_to_pixel(pts[ok].reshape(-1, 2)).reshape(-1, len(_MODEL_POINTS), 2)
+        for path, at, kind in ((MODEL_PX, px, _STRIPS_2D), (MODEL_MM, pts, _STRIPS_3D)):
+            items = [None] * len(theta1_deg)
+            for k, good, p in zip(have, ok, at):
+                if good:   # J1-J2-J3-TIP, C1A-C1B, C2A-C2B
+                    items[k] = _strip_items(kind, [p[:4], p[4:6], p[6:8]], MODEL_COLOR)
+            yield path, kind, items
 
     def _jpeg(self, image) -> bytes | None:
         """The camera's JPEG as it is, a raw BGR frame JPEG-encoded (``jpeg_quality``), None for none."""

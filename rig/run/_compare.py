@@ -14,19 +14,7 @@ import numpy as np
 
 from rig.analysis._compare import percent_errors
 from rig.errors import UnreachablePoseError
-from rig.model import forward
-
-
-_last_pose: list = [None, None, None]   # (design, θ1 deg, pose) of the last model_pose call
-
-
-def model_pose(design, theta1_deg: float):
-    """The model's pose at θ1 (degrees). A frame asks twice (its angles, then its overlay): the last one is kept."""
-    if _last_pose[0] is design and _last_pose[1] == theta1_deg:
-        return _last_pose[2]
-    pose = forward(design, math.radians(theta1_deg), check=False)
-    _last_pose[:] = [design, theta1_deg, pose]
-    return pose
+from rig.model import solve_kappa
 
 
 def model_angles_deg(design, geometry, stroke_mm: float, theta1_measured_deg: float | None):
@@ -40,8 +28,8 @@ def model_angles_deg(design, geometry, stroke_mm: float, theta1_measured_deg: fl
             flags.append("stroke_unreachable")
     th2_model = th3_model = math.nan
     if theta1_measured_deg is not None and math.isfinite(theta1_measured_deg):
-        pose = model_pose(design, theta1_measured_deg)
-        th2_model, th3_model = math.degrees(float(pose.theta2)), math.degrees(float(pose.theta3))
+        th2, th3, _, _ = solve_kappa(design, math.radians(theta1_measured_deg))
+        th2_model, th3_model = math.degrees(float(th2)), math.degrees(float(th3))
         if not (math.isfinite(th2_model) and math.isfinite(th3_model)):
             flags.append("model_unassemblable")
     return th1_model, th2_model, th3_model, flags

@@ -28,13 +28,13 @@ import pandas as pd
 
 from rig._jsonable import jsonable
 from rig.data import DatasetWriter, RunLog
-from rig.data._rerun import LINKAGE_MM, LINKAGE_PX, MEASURED_COLOR, MODEL_COLOR, MODEL_MM, MODEL_PX
+from rig.data._rerun import LINKAGE_MM, LINKAGE_PX, MEASURED_COLOR
 from rig.errors import ActuatorFault, DatasetError, DeviceTimeout, RigError
 from rig.hardware._clock import utc_offset
 from rig.hardware._grabber import Grabber
 from rig.hardware._jpeg import JpegPixels, decode_jpeg, partial_decoder
 from rig.hardware._messages import POSITION_AGE_S
-from rig.run._compare import model_angles_deg, model_pose, percent_errors, run_summary
+from rig.run._compare import model_angles_deg, percent_errors, run_summary
 from rig.hardware._protocol_codes import Event
 from rig.run._duty import DutyBudget
 from rig.run._plan import Capture, Hold, Move
@@ -314,7 +314,7 @@ class Runner:
         self.log.log_static(run_info={"run": self.writer.manifest["uid"], "start_time": self.writer.manifest["start_time"],
                                       "design": self.design.name, "sources": self.sources,
                                       "calibration": getattr(self.calibration, "source", None) or None},
-                            calibration=self.calibration)
+                            calibration=self.calibration, design=self.design)
 
     def _connect(self) -> None:
         act = self.actuator
@@ -643,22 +643,13 @@ class Runner:
         image_logged = log.log_image(frame.image, encoded=jpeg)
         log.log_markers(det.markers)
         chain = [det.markers[n] for n in POINTS if n in det.markers]
-        log.log_linkage(LINKAGE_PX, [np.array(chain)] if len(chain) >= 2 else [], MEASURED_COLOR)
+        log.log_linkage(LINKAGE_PX, [chain] if len(chain) >= 2 else [], MEASURED_COLOR)
         chain_mm = [det.plane_mm[n] for n in POINTS if n in det.plane_mm]
-        log.log_linkage(LINKAGE_MM, [np.array(chain_mm)] if len(chain_mm) >= 2 else [], MEASURED_COLOR)
-        theta1 = th[0] if math.isfinite(th[0]) else model[0]
+        log.log_linkage(LINKAGE_MM, [chain_mm] if len(chain_mm) >= 2 else [], MEASURED_COLOR)
         # the model at the measured θ1, in mm on the plane and reprojected onto the image: an overlay, so at the
-        # image rate (a projection costs ~2 ms a frame when the GIL is contended by the camera and writer threads)
-        if image_logged and self.calibration is not None and self.calibration.plane is not None \
-                and math.isfinite(theta1):
-            pose = model_pose(self.design, theta1)
-            pts = {k: np.asarray(v, float).reshape(2) for k, v in pose.points.items()}
-            if all(np.all(np.isfinite(p)) for p in pts.values()):
-                names = ("J1", "J2", "J3", "TIP", "C1A", "C1B", "C2A", "C2B")
-                px = dict(zip(names, self.calibration.plane_to_pixel(np.array([pts[n] for n in names]))))
-                for path, at in ((MODEL_PX, px), (MODEL_MM, pts)):
-                    log.log_linkage(path, [np.array([at[n] for n in POINTS]), np.array([at["C1A"], at["C1B"]]),
-                                           np.array([at["C2A"], at["C2B"]])], MODEL_COLOR)
+        # image rate (drawn by Rerun's sender thread, a batch of frames at a time)
+        if image_logged:
+            log.log_model(th[0] if math.isfinite(th[0]) else model[0])
         for j in (1, 2, 3):
             log.log_scalar(f"rig/angles/theta{j}/measured", th[j - 1])
             log.log_scalar(f"rig/angles/theta{j}/model", model[j - 1])
