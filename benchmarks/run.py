@@ -20,6 +20,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import shutil
 import tempfile
@@ -89,6 +90,7 @@ def _mjpg_run(cfg, out: Path, seconds: float, quality: int, busy: bool) -> dict:
             hog.kill()
             hog.wait()
     images = [p for p in (out / "frames").glob("*") if p.is_file()]
+    counts = json.loads((out / "manifest.json").read_text()).get("counts") or {}
     s = r.summary
     causes = s.get("camera_drop_causes") or {}
     res = {"frames": r.frames, "dropped_frames": r.dropped_frames, "status": r.status,
@@ -101,6 +103,8 @@ def _mjpg_run(cfg, out: Path, seconds: float, quality: int, busy: bool) -> dict:
            # rows: the tracked frames' JPEGs decoded only in their marker windows (rig.hardware._jpegrows built)
            "jpeg_decoder": s.get("jpeg_decoder"), "jpeg_frames_decoded_in_part": s.get("jpeg_frames_decoded_in_part"),
            "wall_ms_p95": s.get("processing_ms_p95"),
+           # images left out of recording.rrd because the Rerun sender fell behind (0 when it kept up)
+           "rerun_images_skipped": counts.get("rerun_images_skipped"),
            "image_mb_per_frame": sum(p.stat().st_size for p in images) / max(len(images), 1) / 1e6,
            "image_format": sorted({p.suffix for p in images}), "size_target_mb": 0.35,
            "dataset_mb_per_frame": sum(p.stat().st_size for p in out.rglob("*") if p.is_file()) / max(r.frames, 1)

@@ -24,6 +24,11 @@ class VisionError(RigError):
     """An image could not be read or analysed."""
 
 
+class CorruptFrameError(VisionError):
+    """A camera's frame does not decode (truncated or corrupt JPEG: a USB glitch). A run flags the frame and goes
+    on; only many in a row stop it."""
+
+
 class ProtocolError(RigError):
     """A malformed, unexpected or rejected message on the serial link."""
 

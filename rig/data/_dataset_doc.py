@@ -183,7 +183,7 @@ Timelines:
 
 Images: `recording.rrd` holds every `recording.rerun_image_every`-th frame (default 1: every frame) as JPEG
 (`EncodedImage`): a camera's own JPEG bytes (MJPG) as they are, raw frames encoded at `rerun_jpeg_quality` off the
-acquisition thread; the lossless frames are in `frames/`. A real-time run whose Rerun sender falls 30 images behind
+acquisition thread; the lossless frames are in `frames/`. A real-time run whose Rerun sender falls 90 images behind
 leaves images out rather than stall acquisition (`counts.rerun_images_skipped`). `replay.rrd` holds at most 300
 images (every k-th frame); its markers, linkages and series are in every frame. The live recording goes out in
 batches of 30 frames (Arrow record batches: a row per frame, null where an entity has nothing in that frame, e.g.

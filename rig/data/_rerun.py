@@ -31,6 +31,7 @@ import math
 import shutil
 import socket
 import subprocess
+import threading
 import time
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
@@ -320,7 +321,7 @@ class RunLog:
 
     def __init__(self, *, path: str | Path | None = None, spawn: bool = False, connect_url: str | None = None,
                  recording_id: str | None = None, image_every: int = 1, jpeg_quality: int = 80,
-                 max_image_backlog: int = 30, skip_when_behind: bool = False) -> None:
+                 max_image_backlog: int = 3 * FLUSH_EVERY, skip_when_behind: bool = False) -> None:
         self.rec = rr.RecordingStream("rig", recording_id=recording_id, send_properties=False)
         self.image_every = max(0, int(image_every))
         self.jpeg_quality = int(jpeg_quality)
@@ -541,6 +542,7 @@ class RunLog:
 
     def close(self, hurry: bool = False) -> None:
         """Send what is filed and close the sinks; ``hurry`` (a second signal) drops what is not sent yet."""
+        error = None
         try:
             if not hurry:
                 self._flush()
@@ -554,9 +556,33 @@ class RunLog:
             if dead:
                 raise RuntimeError(f"the spawned Rerun viewer exited (code {self._viewer.returncode}) and got no "
                                    "data; recording.rrd has everything")
-        finally:
-            # dropped here, not at garbage collection: its __del__ flushes, and a signal landing there (after the
-            # run's own handlers are gone) would print a traceback from inside it
-            rec, self.rec = self.rec, None
-            rec.disconnect()
-            del rec
+        except BaseException as exc:  # noqa: BLE001 - raised again once the sinks are closed
+            error = exc
+        if not self._disconnect(5.0 if error is not None or hurry else 30.0):
+            stuck = RuntimeError("the Rerun SDK did not close recording.rrd (its file writer is stuck: a full "
+                                 f"disk?); it may lack its end{f' ({error})' if error is not None else ''}")
+            raise stuck from error
+        if error is not None:
+            raise error
+
+    def _disconnect(self, timeout_s: float) -> bool:
+        """Close the sinks; False if the SDK did not within ``timeout_s``.
+
+        Done here, not at garbage collection: the stream's __del__ flushes, and a signal landing there (after the
+        run's own handlers are gone) would print a traceback from inside it. A file writer that died on a full disk
+        can leave the SDK's disconnect waiting for ever (seen in about one run in three on a full 1 MB disk): it
+        is then left in a daemon thread, and Rerun's at-exit flush, which would wait on the same writer, called off.
+        """
+        rec, self.rec = self.rec, None
+        done = threading.Event()
+
+        def disconnect():
+            try:
+                rec.disconnect()
+            finally:
+                done.set()
+        threading.Thread(target=disconnect, name="rig-rerun-disconnect", daemon=True).start()
+        if done.wait(timeout_s):
+            return True
+        rr.unregister_shutdown()
+        return False

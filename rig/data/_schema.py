@@ -62,7 +62,9 @@ FRAME_COLUMNS: dict[str, tuple[str, str]] = {
     **{f"{p}_{a}": ("float64", f"detected {p} marker {a} (distorted image); null when missing")
        for p in POINTS for a in ("x", "y")},
     "missing": ("list<string>", "names of the markers not found (empty: all found)"),
-    "flags": ("list<string>", "per-frame quality flags (empty: none)"),
+    "flags": ("list<string>", "per-frame quality flags (empty: none), e.g. missing:NAME, corrupt_frame (the "
+                              "camera's JPEG did not decode: no angles; its bytes are in frames/ as they came), "
+                              "led_out_of_view"),
     "image": ("string", "frame image path relative to the dataset (.jpg: the camera's own bytes; .bmp/.png)"),
     "sequence": ("int64", "the camera driver's frame sequence number; -1 when the source has none"),
     "dropped": ("int64", "camera frames lost just before this one (sequence or time-stamp gap); -1: unknown"),

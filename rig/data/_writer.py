@@ -264,11 +264,12 @@ class DatasetWriter:
         return self.frame_format == "camera" and encoded is not None and fourcc == "MJPG"
 
     def add_frame(self, row: dict, image: np.ndarray | None, encoded: bytes | None = None,
-                  fourcc: str | None = None) -> None:
+                  fourcc: str | None = None, *, as_delivered: bool = False) -> None:
         """Queue the frame image for writing (off this thread) and buffer its table row. With frame format
-        ``camera`` and the camera's own JPEG (``encoded``, ``fourcc`` MJPG) the bytes are written as they came."""
+        ``camera`` and the camera's own JPEG (``encoded``, ``fourcc`` MJPG) the bytes are written as they came;
+        ``as_delivered``: so, whatever the format (a corrupt frame: there is no picture to write)."""
         self._check_open()
-        keep = self.keeps_delivered(encoded, fourcc)
+        keep = self.keeps_delivered(encoded, fourcc) or (as_delivered and encoded is not None and fourcc == "MJPG")
         if image is not None or keep:
             rel = f"{FRAMES_DIR}/{int(row['frame']):06d}{'.jpg' if keep else self._ext}"
             row = {**row, "image": rel}

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rig.errors import VisionError
+from rig.errors import CorruptFrameError
 
 try:
     from rig.hardware import _jpegrows
@@ -29,12 +29,12 @@ _ROW_GAP = 16
 
 def decode_jpeg(data, source: str = "camera") -> np.ndarray:
     """A camera's JPEG as a BGR picture: libjpeg-turbo through simplejpeg (the same pixels as ``cv2.imdecode``,
-    whose wrapper costs ~1.7x the time at 720p); a truncated or corrupt frame is a :class:`VisionError`."""
+    whose wrapper costs ~1.7x the time at 720p); a truncated or corrupt frame is a :class:`CorruptFrameError`."""
     import simplejpeg
     try:
         return simplejpeg.decode_jpeg(bytes(data), colorspace="BGR")
     except ValueError as exc:
-        raise VisionError(f"{source}: a frame is not a decodable JPEG ({len(data)} bytes): {exc}") from None
+        raise CorruptFrameError(f"{source}: a frame is not a decodable JPEG ({len(data)} bytes): {exc}") from None
 
 
 _rows_checked: bool | None = None
@@ -74,7 +74,7 @@ class JpegPixels:
         try:
             height, width = simplejpeg.decode_jpeg_header(data)[:2]
         except ValueError as exc:
-            raise VisionError(f"{source}: a frame is not a decodable JPEG ({len(data)} bytes): {exc}") from None
+            raise CorruptFrameError(f"{source}: a frame is not a decodable JPEG ({len(data)} bytes): {exc}") from None
         self.shape = (int(height), int(width), 3)
         self.keep = [tuple(int(v) for v in b) for b in keep]
         self._image: np.ndarray | None = None
@@ -122,7 +122,7 @@ class JpegPixels:
         try:
             _jpegrows.decode(self.data, self._image, w, h, np.asarray(rows, np.intc).tobytes(), x0, x1)
         except ValueError as exc:
-            raise VisionError(f"{self.source}: a frame is not a decodable JPEG ({len(self.data)} bytes): "
+            raise CorruptFrameError(f"{self.source}: a frame is not a decodable JPEG ({len(self.data)} bytes): "
                               f"{exc}") from None
         self.passes += 1
         # exact: the rows asked across the columns asked (the margin covers the crop's inexact right edge)

@@ -191,6 +191,8 @@ class SimWebcam(FileModel):
     exposure_ms: float = _f(8.0, "locked manual exposure (ms); motion blur = speed x exposure", gt=0)
     readout_ms: float = _f(15.0, "rolling shutter, first to last row (ms)", ge=0)
     drop_rate: float = _f(0.002, "share of frames lost on the USB bus (sequence gap)", ge=0, le=0.5)
+    corrupt_rate: float = _f(0.0, "share of frames delivered truncated (a USB glitch): flagged corrupt_frame",
+                             ge=0, le=1)
     auto_exposure: bool = _f(False, "true: exposure drifts (the docs tell users to lock it)")
     auto_white_balance: bool = _f(False, "true: B/R gains drift")
     wb_gains_bgr: list[float] = _f([1.0, 1.0, 1.0], "the locked white balance's cast (B, G, R gains)",

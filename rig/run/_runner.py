@@ -29,7 +29,7 @@ import pandas as pd
 from rig._jsonable import jsonable
 from rig.data import DatasetWriter, RunLog
 from rig.data._rerun import LINKAGE_MM, LINKAGE_PX, MEASURED_COLOR
-from rig.errors import ActuatorFault, DatasetError, DeviceTimeout, RigError
+from rig.errors import ActuatorFault, CorruptFrameError, DatasetError, DeviceTimeout, RigError
 from rig.hardware._clock import utc_offset
 from rig.hardware._grabber import Grabber
 from rig.hardware._jpeg import JpegPixels, decode_jpeg, partial_decoder
@@ -45,6 +45,9 @@ POINTS = ("J1", "J2", "J3", "TIP")
 #: without a valid frame (a starved host or harness on a loaded machine does that too); the firmware's own 500 ms
 #: watchdog stops the motor meanwhile if the host is really gone, and the telemetry then shows the fault.
 LINK_GRACE_S = 1.0
+#: Corrupt camera frames (undecodable JPEGs: a USB glitch) in a row before the run fails: 0.5 s at 60 fps. One is
+#: flagged ``corrupt_frame`` and recorded as delivered; a camera whose frames stay undecodable is broken.
+CORRUPT_IN_A_ROW_MAX = 30
 #: The live sync estimate: from this much run time on, every LIVE_SYNC_EVERY_S, over the last LIVE_SYNC_WINDOW_S.
 LIVE_SYNC_FROM_S, LIVE_SYNC_EVERY_S, LIVE_SYNC_WINDOW_S = 3.0, 2.0, 30.0
 _SUMMARY_COLUMNS = ("phase", "theta1_deg", "theta2_deg", "theta3_deg", "theta2_model_deg", "theta3_model_deg")
@@ -152,6 +155,7 @@ class Runner:
         self._stop_request: str | None = None
         self._shutting_down = False
         self._hurry: str | None = None      # a signal during shutdown: finish faster (no .rrd flush), never cut
+        self._recording_failed = False      # the dataset's writer failed (a full disk, say)
         # for frame alignment: measurement times on the rig clock and positions (mm), as two deques of floats (a
         # frame's interpolation takes them as arrays at C speed)
         self._tel, self._tel_mm = deque(maxlen=256), deque(maxlen=256)
@@ -167,6 +171,7 @@ class Runner:
         self.processing_s: list[float] = []   # wall time to detect, compare, record and log each frame
         self.cpu_s: dict[int, float] = {}      # frame -> loop-thread CPU: read/decode, align, detect, record, log
         self.jpeg_frames = self.jpeg_frames_in_part = 0     # MJPG frames decoded in the loop; of them, only in part
+        self.corrupt_frames = self._corrupt_in_a_row = 0    # undecodable camera frames (flagged), and the last run
         self._stamps: dict[str, int] = {}
         a = config["actuator"]
         self.duty = DutyBudget(a["rated_duty"], a["duty_window_s"])
@@ -268,6 +273,7 @@ class Runner:
             status, reason = stop.status, stop.reason
         except DatasetError as exc:
             status, reason = "failed", f"recording stopped: {exc}"
+            self._recording_failed = True
         except (ActuatorFault, DeviceTimeout) as exc:
             status, reason = "failed", f"actuator: {exc}"
         except RigError as exc:
@@ -354,11 +360,19 @@ class Runner:
             return
         if hasattr(self.camera, "idle"):   # a virtual-clock camera exposes the next frame ahead: keep the link fed
             self.camera.idle = self._drain_actuator
-        frame = self.camera.read()
-        if frame is None:
-            return                   # no frame at all: the run fails on that in its loop, with that reason
-        if frame.image is None:     # an undecoded MJPG frame (lazy_jpeg): this check needs all of it
-            frame.image = decode_jpeg(frame.encoded, getattr(self.camera, "source", "camera"))
+        for attempt in range(5):    # a corrupt frame (a USB glitch) is not the camera's last word
+            frame = self.camera.read()
+            if frame is None:
+                return               # no frame at all: the run fails on that in its loop, with that reason
+            if frame.image is not None:
+                break
+            try:                     # an undecoded MJPG frame (lazy_jpeg): this check needs all of it
+                frame.image = decode_jpeg(frame.encoded, getattr(self.camera, "source", "camera"))
+                break
+            except CorruptFrameError as exc:
+                if attempt == 4:
+                    raise _Stop("failed", f"camera: its first 5 frames do not decode ({exc})") from None
+                self._event("warning", f"camera frame before the check does not decode, not recorded: {exc}")
         report = check_plane(frame.image, cal, self.design, max_shift_mm=float(chk["max_shift_mm"]),
                              max_theta_deg=float(chk["max_theta_deg"]))
         self.writer.update_manifest(camera_check=report)
@@ -406,6 +420,8 @@ class Runner:
                 t_proc = time.perf_counter()
                 phase, cycle, cmd_mm = self._step_states[bisect.bisect_right(self._step_times, frame.t_s) - 1]
                 self._record_frame(frame, t_rel, phase, cycle, cmd_mm)
+                if self._corrupt_in_a_row >= CORRUPT_IN_A_ROW_MAX:    # recorded, then the run stops
+                    raise _Stop("failed", self._corrupt_reason)
                 self.processing_s.append(time.perf_counter() - t_proc)
                 # the loop's CPU for this frame, and the grabber's for reading it (dequeue, decode)
                 self.cpu_s[self.frames - 1] = time.thread_time() - t_cpu + getattr(frame, "read_cpu_s", 0.0)
@@ -582,10 +598,28 @@ class Runner:
         return JpegPixels(frame.encoded, getattr(self.camera, "source", "camera"),
                           keep=[probe.mask[0]] if probe is not None and probe.in_view else ())
 
+    def _corrupt(self, frame, exc: CorruptFrameError):
+        """An undecodable frame (a USB glitch): flagged, no markers, the track restarts; many in a row stop the
+        run. Returns the frame's Detection."""
+        from rig.vision import Detection
+        self.corrupt_frames += 1
+        self._corrupt_in_a_row += 1
+        if self._corrupt_in_a_row == 1:
+            self._event("warning", f"camera frame {frame.index} does not decode: flagged corrupt_frame, recorded "
+                                   f"as delivered ({exc})", frame=self.frames)
+        self._corrupt_reason = f"camera: {self._corrupt_in_a_row} frames in a row do not decode ({exc})"
+        self.detector.reset()
+        return Detection(missing=list(POINTS), flags=[f"missing:{n}" for n in POINTS] + ["corrupt_frame"])
+
     def _record_frame(self, frame, t_rel: float, phase: str, cycle: int, cmd_mm: float) -> None:
-        pixels = self._pixels(frame)
-        det = self.detector.detect(pixels, t_s=frame.t_s)
-        seen = pixels.windows(()) if isinstance(pixels, JpegPixels) else pixels    # (the LED's box is exact in it)
+        corrupt = False
+        try:
+            pixels = self._pixels(frame)
+            det = self.detector.detect(pixels, t_s=frame.t_s)
+            seen = pixels.windows(()) if isinstance(pixels, JpegPixels) else pixels    # (the LED's box is exact)
+            self._corrupt_in_a_row = 0
+        except CorruptFrameError as exc:
+            det, seen, pixels, corrupt = self._corrupt(frame, exc), None, None, True
         th = [math.nan if v is None else float(v) for v in det.theta_deg]
         if self.led_probe is not None:
             self._live_sync(t_rel)
@@ -593,8 +627,9 @@ class Runner:
         stroke = self._stroke_at(t_stroke)
         m1, m2, m3, mflags = model_angles_deg(self.design, self.geometry, stroke, th[0])
         flags = list(det.flags) + mflags
-        led_level, led_row = self.led_probe.measure(seen) if self.led_probe is not None else (math.nan,) * 2
-        if self.led_probe is not None and not math.isfinite(led_level):
+        led_level, led_row = self.led_probe.measure(seen) if self.led_probe is not None and not corrupt \
+            else (math.nan,) * 2
+        if self.led_probe is not None and not corrupt and not math.isfinite(led_level):
             flags.append(LED_OUT_OF_VIEW)
         exposure_s = frame.exposure_s if getattr(frame, "exposure_s", None) else math.nan
         row = {"frame": self.frames, "t_s": t_rel, "phase": phase, "cycle": cycle, "stroke_cmd_mm": cmd_mm,
@@ -620,7 +655,7 @@ class Runner:
         self._sync_frames.append((t_rel, led_level, led_row, exposure_s))
         self._fit_rows.append(tuple(row[c] for c in _FIT_COLUMNS))
         pe2, pe3 = percent_errors([th[1], th[2]], [m2, m3], self.min_model_deg)
-        self._log_frame(frame, t_rel, det, th, (m1, m2, m3), stroke, cmd_mm)
+        self._log_frame(frame, t_rel, det, th, (m1, m2, m3), stroke, cmd_mm, image=not corrupt)
         self.frames += 1
         self.live = {"frame": self.frames, "t_s": t_rel, "phase": phase, "cycle": cycle, "stroke_mm": stroke,
                      "theta_deg": th, "model_deg": (m1, m2, m3), "pe2": pe2, "pe3": pe3, "dropped": self.dropped,
@@ -632,15 +667,18 @@ class Runner:
             self.on_frame(self)
         # Last: the writer thread's file write then runs while this loop waits for the next frame. Started while
         # the loop still ran, its four syscalls each waited for the GIL: 0.25 ms of CPU a frame against 0.04.
+        if corrupt:    # its bytes as they came, whatever the frame format: nothing else of it exists
+            self.writer.add_frame(row, None, frame.encoded, frame.fourcc, as_delivered=True)
+            return
         image = pixels.full() if isinstance(pixels, JpegPixels) and not self.writer.keeps_delivered(
             frame.encoded, frame.fourcc) else frame.image
         self.writer.add_frame(row, image, frame.encoded, frame.fourcc)
 
-    def _log_frame(self, frame, t_rel, det, th, model, stroke, cmd_mm) -> None:
+    def _log_frame(self, frame, t_rel, det, th, model, stroke, cmd_mm, image: bool = True) -> None:
         log = self.log
         log.set_frame(self.frames, t_rel)
         jpeg = frame.encoded if getattr(frame, "fourcc", "") == "MJPG" else None   # the camera's own JPEG, as is
-        image_logged = log.log_image(frame.image, encoded=jpeg)
+        image_logged = image and log.log_image(frame.image, encoded=jpeg)
         log.log_markers(det.markers)
         chain = [det.markers[n] for n in POINTS if n in det.markers]
         log.log_linkage(LINKAGE_PX, [chain] if len(chain) >= 2 else [], MEASURED_COLOR)
@@ -788,7 +826,8 @@ class Runner:
         except Exception:  # noqa: BLE001 - a closed/full writer must not hide the real reason
             pass
         try:
-            self.log.close(hurry=self._hurry is not None)
+            # after a failed write (a full disk) the .rrd's sink may be stuck as well: no waiting for its flush
+            self.log.close(hurry=self._hurry is not None or self._recording_failed)
         except Exception as exc:  # noqa: BLE001
             reason = f"{reason}; rerun recording not closed cleanly ({exc})"
         if self._hurry:
@@ -813,6 +852,8 @@ class Runner:
                 # everything the process spent (Rerun's encoder and its own threads, table writes, ...) but the
                 # simulated camera's threads, a frame on average
                 summary["process_cpu_ms_per_frame"] = 1000 * self._process_cpu_s / self.frames
+        if self.corrupt_frames:
+            summary["corrupt_frames"] = self.corrupt_frames     # flagged corrupt_frame in the frames table
         if self.jpeg_frames:   # how the camera's JPEGs were decoded: in part (tracked windows only) or whole
             summary.update(jpeg_decoder=partial_decoder(), jpeg_frames_decoded_in_part=self.jpeg_frames_in_part,
                            jpeg_frames=self.jpeg_frames)

@@ -5,7 +5,9 @@ Per exposure it decides (from one seeded generator, in exposure order, so a ``--
 - the exposure time and the white-balance/exposure gains: fixed when locked (the docs tell users to lock both),
   drifting when ``auto_exposure`` / ``auto_white_balance`` are on (a slow random walk: a UVC camera's auto loops
   hunt by several % over a second or two as the bright linkage moves through the view);
-- whether the frame is lost on the way (``drop_rate``: the driver's sequence number then skips one);
+- whether the frame is lost on the way (``drop_rate``: the driver's sequence number then skips one), or arrives
+  truncated (``corrupt_rate``: a JPEG cut short, as a USB glitch delivers it; from a generator of its own, so
+  turning it on changes no other decision);
 - a glossy highlight on one marker (``highlight_fraction`` of the frames);
 - the host time stamp: true mid-exposure + ``latency_ms`` + Gaussian jitter (``latency_jitter_ms``, clipped at
   3σ), stamped ``driver`` as a V4L2 buffer time stamp would be — the rig's estimate is late by the latency,
@@ -36,6 +38,7 @@ class WebcamSpec:
     exposure_ms: float = 8.0
     readout_ms: float = 15.0
     drop_rate: float = 0.002
+    corrupt_rate: float = 0.0
     auto_exposure: bool = False
     auto_white_balance: bool = False
     wb_gains_bgr: tuple[float, float, float] = (1.0, 1.0, 1.0)
@@ -53,7 +56,7 @@ class WebcamSpec:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 where = f"sim.{'camera_' + key if key.startswith('latency') else 'camera.' + key}"
                 raise ConfigError(f"{where} = {v!r} must be a finite number >= 0")
-        for key in ("drop_rate", "highlight_fraction"):
+        for key in ("drop_rate", "corrupt_rate", "highlight_fraction"):
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v <= 1:
                 raise ConfigError(f"sim.camera.{key} = {v!r} must be a number in [0, 1]")
@@ -85,6 +88,7 @@ class Shot:
     exposure: Exposure
     dropped: bool
     latency_s: float
+    corrupt: bool = False     # delivered truncated (rig.sim._camera cuts the JPEG short)
 
 
 class Webcam:
@@ -98,6 +102,7 @@ class Webcam:
             raise ConfigError(f"sim.camera: exposure_ms ({spec.exposure_ms:g}) and readout_ms ({spec.readout_ms:g}) "
                               f"must fit in the frame period ({self.period_s * 1000:.3g} ms)")
         self.rng = np.random.default_rng([int(seed), 0x57EB])
+        self._rng_corrupt = np.random.default_rng([int(seed), 0xC0AA])
         self.led, self.led_state = led, led_state
         self.device_time = device_time or (lambda t: t)
         self._ae = 0.0                       # log exposure offset of the auto-exposure loop
@@ -139,7 +144,8 @@ class Webcam:
         exposure = Exposure(theta_rate=tuple(float(v) for v in theta_rate), exposure_s=exposure_s,
                             readout_s=s.readout_ms / 1000, gains_bgr=gains, highlight=highlight,
                             led=self.led if led_on is not None else None, led_on=led_on)
-        return Shot(exposure, bool(u_drop < s.drop_rate), s.latency_ms / 1000 + jitter)
+        return Shot(exposure, bool(u_drop < s.drop_rate), s.latency_ms / 1000 + jitter,
+                    corrupt=bool(self._rng_corrupt.random() < s.corrupt_rate))
 
 
 
