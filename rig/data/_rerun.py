@@ -145,8 +145,11 @@ def _strips_column(strips: list[np.ndarray], batch) -> pa.Array:
 def duration_column(timeline: str, seconds) -> rr.TimeColumn:
     """A duration time column from seconds, rounded to the nanosecond as ``set_time(duration=...)`` does: the SDK
     converts a list element by element (~1 µs each) and truncates a float array, so it gets nanoseconds."""
-    ns = np.rint(np.asarray(seconds, np.float64) * 1e9).astype(np.int64)
-    return rr.TimeColumn(timeline, duration=ns.astype("timedelta64[ns]"))
+    return rr.TimeColumn(timeline, duration=_nanoseconds(seconds).astype("timedelta64[ns]"))
+
+
+def _nanoseconds(seconds) -> np.ndarray:
+    return np.rint(np.asarray(seconds, np.float64) * 1e9).astype(np.int64)
 
 
 def strips_3d(strips_mm) -> list[np.ndarray]:
@@ -220,7 +223,7 @@ _COMPONENTS = {   # kind -> (archetype, its components logged: (field, component
 }
 
 
-def _values(kind: str, items: list) -> dict[str, pa.Array]:
+def _values(kind: str, items: list) -> tuple[dict[str, pa.Array], list[int]]:
     """The component values of the logged items (one per row with data: a value, a JPEG, or a list of shapes),
     all rows' values in one array per component, and how many each row holds."""
     if kind == _SERIES:
@@ -268,7 +271,7 @@ def _component_fields(path: str, kind: str, rows: list) -> list[tuple[pa.Field, 
         missing[have] = False
         mask = pa.array(missing)
     out = []
-    for field, name in _component_names(path, kind):
+    for field, name in _component_names(kind):
         arr = pa.ListArray.from_arrays(offsets, values[field], mask=mask)
         out.append((_field(path, kind, name, arr.type), arr))
     return out
@@ -280,7 +283,7 @@ def _unit_offsets(n: int) -> pa.Array:
 
 
 @functools.lru_cache(maxsize=None)
-def _component_names(path: str, kind: str) -> tuple[tuple[str, str], ...]:
+def _component_names(kind: str) -> tuple[tuple[str, str], ...]:
     archetype, components = _COMPONENTS[kind]
     return tuple((field, f"{archetype}:{field}") for field, _ in components)
 
@@ -305,7 +308,7 @@ def _record_batch(indexes: list[tuple[str, pa.Array]], components: list[tuple[pa
 
 def _duration_ns(seconds) -> pa.Array:
     """A duration(ns) index column from seconds, rounded to the ns as ``set_time(duration=...)`` does."""
-    return pa.array(np.rint(np.asarray(seconds, np.float64) * 1e9).astype(np.int64), pa.duration("ns"))
+    return pa.array(_nanoseconds(seconds), pa.duration("ns"))
 
 
 class RunLog:
