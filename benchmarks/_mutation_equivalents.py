@@ -380,8 +380,6 @@ EQUIVALENT.update({
 # rig/run/_compare.py
 _RC = "rig/run/_compare.py"
 EQUIVALENT.update({
-    (_RC, "x_model_pose__mutmut_10"): ("pose = forward(design, math.radians(theta1_deg), check=None)",
-                                       "forward only tests `if check:`; None is falsy like False"),
     (_RC, "x_run_summary__mutmut_67"): ('sel = (frames["phase"] == phase).fillna(False).to_numpy(None)   '
                                         '# a "string" column\'s <NA>: no phase',
                                         "after fillna(False) the mask holds no <NA>: to_numpy(None) gives the same "
