@@ -1,11 +1,15 @@
 """refine_blobs (every window of a call refined together, on one mosaic) against the per-window code it replaced:
 the same Blob, float for float, on webcam-like and hard frames and on the cases where a mosaic could leak (windows
-of other sizes, overlapping windows, two components in a window, a config under which black is marker-coloured)."""
+of other sizes, overlapping windows, two components in a window, a config under which black is marker-coloured).
+
+This file pins the Python path (refine_blobs_py, the spec); the compiled one is pinned to it, to 1e-9, in
+test_vision_refine_c.py."""
 
 import cv2
 import numpy as np
 import pytest
 
+import rig.vision._blobs as blobs_module
 import rig.vision._detector as detector_module
 from rig.model import forward, load_design
 from rig.sim._render import Exposure, Highlight, Renderer, RenderConditions, default_sim_calibration
@@ -18,6 +22,12 @@ DESIGN = load_design("paper-optimized")
 CAL = default_sim_calibration()
 CFG = MarkerConfig()
 AXIS = CFG.chroma_axis()
+
+
+@pytest.fixture(autouse=True)
+def python_path(monkeypatch):
+    """refine_blobs, find_blobs and the detector run the Python path, as without the compiled rig.vision._refine."""
+    monkeypatch.setattr(blobs_module, "_refine", None)
 
 
 # -- the spec: the per-window code as it was before the mosaic, copied so that a drift of the batched code fails --

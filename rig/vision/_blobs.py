@@ -24,6 +24,11 @@ import numpy as np
 
 from rig.vision._config import MarkerConfig
 
+try:
+    from rig.vision import _refine
+except ImportError:     # not built (setup.py: optional): refine_blobs runs its Python path, the same blobs
+    _refine = None
+
 _K3 = np.ones((3, 3), np.uint8)
 
 
@@ -92,6 +97,22 @@ def refine_blob(image: np.ndarray, window: tuple[int, int, int, int], cfg: Marke
 
 def refine_blobs(image: np.ndarray, requests: list[tuple[tuple[int, int, int, int], tuple[float, float] | None]],
                  cfg: MarkerConfig, axis: np.ndarray) -> list[Blob | None]:
+    """:func:`refine_blob` of each ``(window, near)``. Only the windows' pixels are read.
+
+    On a C-contiguous uint8 image, by the compiled rig.vision._refine when it is built (about a fifth of the CPU
+    of the Python path, docs/run.md); otherwise by :func:`refine_blobs_py`, its spec: the same None results,
+    components, diameters, aspects and highlight counts, the same floats to 1e-9 (bit for bit but the last bits
+    of cov_px2; tests/test_vision_refine_c.py).
+    """
+    if _refine is not None:     # NotImplemented: not a C-contiguous uint8 BGR image, or not a 3-float axis
+        blobs = _refine.refine(image, requests, cfg, axis, Blob)
+        if blobs is not NotImplemented:
+            return blobs
+    return refine_blobs_py(image, requests, cfg, axis)
+
+
+def refine_blobs_py(image: np.ndarray, requests: list[tuple[tuple[int, int, int, int], tuple[float, float] | None]],
+                    cfg: MarkerConfig, axis: np.ndarray) -> list[Blob | None]:
     """:func:`refine_blob` of each ``(window, near)``, bit for bit, with the OpenCV work done once on a mosaic.
 
     The windows' pixels sit side by side in one image, one zero column apart (padded with zeros below the shorter
