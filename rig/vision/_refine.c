@@ -48,28 +48,39 @@ static void init_tables(void) {
     }
 }
 
-/* h (0..179), s, v of one BGR pixel */
-static inline void bgr_to_hsv(int b, int g, int r, int *h_out, int *s_out, int *v_out) {
-    int v = b, vmin = b;
+/* h (0..179), s, v of one BGR pixel, in steps (the mask stops at the first that fails) */
+static inline int hsv_v(int b, int g, int r, int *vmin) {
+    int v = b;
+    *vmin = b;
     if (g > v) v = g;
     if (r > v) v = r;
-    if (g < vmin) vmin = g;
-    if (r < vmin) vmin = r;
-    int diff = v - vmin;
+    if (g < *vmin) *vmin = g;
+    if (r < *vmin) *vmin = r;
+    return v;
+}
+
+static inline int hsv_s(int v, int diff) {
+    return (diff * sdiv_table[v] + (1 << (HSV_SHIFT - 1))) >> HSV_SHIFT;
+}
+
+static inline int hsv_h(int b, int g, int r, int v, int diff) {
     int vr = v == r ? -1 : 0, vg = v == g ? -1 : 0;
     int h = (vr & (g - b)) + (~vr & ((vg & (b - r + 2 * diff)) + (~vg & (r - g + 4 * diff))));
     h = (h * hdiv_table[diff] + (1 << (HSV_SHIFT - 1))) >> HSV_SHIFT;   /* arithmetic shift, as OpenCV's */
-    *h_out = h + (h < 0 ? 180 : 0);                      /* 0..179: saturate_cast<uchar> changes nothing */
-    *s_out = (diff * sdiv_table[v] + (1 << (HSV_SHIFT - 1))) >> HSV_SHIFT;
-    *v_out = v;
+    return h + (h < 0 ? 180 : 0);                        /* 0..179: saturate_cast<uchar> changes nothing */
 }
 
 typedef struct { int lo[3], hi[3]; } hsv_range;      /* inRange bounds on (h, s, v) */
 
 static inline int hsv_in_range(int b, int g, int r, const hsv_range *q) {
-    int h, s, v;
-    bgr_to_hsv(b, g, r, &h, &s, &v);
-    return h >= q->lo[0] && h <= q->hi[0] && s >= q->lo[1] && s <= q->hi[1] && v >= q->lo[2] && v <= q->hi[2];
+    int vmin, v = hsv_v(b, g, r, &vmin);
+    if (v < q->lo[2] || v > q->hi[2])
+        return 0;
+    int s = hsv_s(v, v - vmin);
+    if (s < q->lo[1] || s > q->hi[1])
+        return 0;
+    int h = hsv_h(b, g, r, v, v - vmin);
+    return h >= q->lo[0] && h <= q->hi[0];
 }
 
 /* ---- chroma (cv2.transform) ------------------------------------------------------------------------------- */
@@ -424,20 +435,23 @@ static int refine_window(const unsigned char *image, Py_ssize_t row_stride, cons
 
     /* the weight: (c - c_bg) on the support, 0 elsewhere; on the highlight at least the contrast */
     const float contrast_f = (float)contrast;
-    for (size_t i = 0; i < rn; i++) {
-        float v = support[i] ? chroma[i] - c_bg : 0.0f;
-        if (spot[i] && v < contrast_f) v = contrast_f;
-        wgt[i] = v;
-    }
+    for (int y = 3; y < PH - 3; y++)          /* the support's box (below) */
+        for (size_t i = (size_t)y * PW + 3; i < (size_t)y * PW + PW - 3; i++) {
+            float v = support[i] ? chroma[i] - c_bg : 0.0f;
+            if (spot[i] && v < contrast_f) v = contrast_f;
+            wgt[i] = v;
+        }
 
-    /* moments: OpenCV's sums over the 32x32 tiles of the window, each from its own origin, row by row (the
-     * weight is 0 outside the region: those pixels, rows and tiles add nothing) */
+    /* moments: OpenCV's sums over the 32x32 tiles of the window, each from its own origin, row by row. The
+     * weight is 0 but on the support and the holes, within 1 px of the box (SX, SY, SW, SH): the pixels, rows
+     * and tiles outside add nothing. */
+    const int SX = bx - 1, SY = by - 1, SW = bw + 2, SH = bh + 2;
     double m00 = 0, m10 = 0, m01 = 0, m20 = 0, m11 = 0, m02 = 0;
-    for (int ty = RY / 32 * 32; ty < RY + RH; ty += 32)
-        for (int tx = RX / 32 * 32; tx < RX + RW; tx += 32) {
+    for (int ty = SY / 32 * 32; ty < SY + SH; ty += 32)
+        for (int tx = SX / 32 * 32; tx < SX + SW; tx += 32) {
             double mom[6] = {0, 0, 0, 0, 0, 0};
-            const int ya = ty > RY ? ty : RY, yb = ty + 32 < RY + RH ? ty + 32 : RY + RH;
-            const int xa = tx > RX ? tx : RX, xb = tx + 32 < RX + RW ? tx + 32 : RX + RW;
+            const int ya = ty > SY ? ty : SY, yb = ty + 32 < SY + SH ? ty + 32 : SY + SH;
+            const int xa = tx > SX ? tx : SX, xb = tx + 32 < SX + SW ? tx + 32 : SX + SW;
             for (int Y = ya; Y < yb; Y++) {
                 const float *row = wgt + (size_t)(Y - PY) * PW - PX;
                 const int y = Y - ty;
@@ -543,7 +557,7 @@ fail:
     return -1;
 }
 
-/* Blob(x, y, diameter_px, ...) as the dataclass's __init__ makes it (object.__setattr__ of each field, in order),
+/* Blob(x, y, diameter_px, ...) as the dataclass's __init__ makes it (its fields in its __dict__, in order),
  * without running Python code: cold, four Blob() calls cost more than the four windows. */
 static const char *const blob_fields[8] = {"x", "y", "diameter_px", "aspect", "contrast", "area_px", "cov_px2",
                                            "highlight_px"};
@@ -555,12 +569,14 @@ static PyObject *make_blob(PyTypeObject *type, const window *w) {
     PyObject *v[8] = {PyFloat_FromDouble(w->x), PyFloat_FromDouble(w->y), PyFloat_FromDouble(w->diameter),
                       PyFloat_FromDouble(w->aspect), PyFloat_FromDouble(w->contrast), PyFloat_FromDouble(w->area),
                       Py_BuildValue("(ddd)", w->cov[0], w->cov[1], w->cov[2]), PyLong_FromSsize_t(w->n_hl)};
-    int bad = 0;
+    PyObject *dict = PyDict_New();
+    int bad = !dict;
     for (int i = 0; i < 8; i++) {
-        bad = bad || !v[i] || PyObject_GenericSetAttr(blob, blob_names[i], v[i]) < 0;
+        bad = bad || !v[i] || PyDict_SetItem(dict, blob_names[i], v[i]) < 0;
         Py_XDECREF(v[i]);
     }
-    if (bad) Py_CLEAR(blob);
+    if (bad || PyObject_GenericSetDict(blob, dict, NULL) < 0) Py_CLEAR(blob);
+    Py_XDECREF(dict);
     return blob;
 }
 
@@ -743,9 +759,10 @@ static PyObject *py_hsv(PyObject *self, PyObject *args) {
     unsigned char *d = out.buf;
     Py_BEGIN_ALLOW_THREADS
     for (Py_ssize_t i = 0; i < bgr.len; i += 3) {
-        int h, sat, v;
-        bgr_to_hsv(s[i], s[i + 1], s[i + 2], &h, &sat, &v);
-        d[i] = (unsigned char)h, d[i + 1] = (unsigned char)sat, d[i + 2] = (unsigned char)v;
+        int vmin, v = hsv_v(s[i], s[i + 1], s[i + 2], &vmin);
+        d[i] = (unsigned char)hsv_h(s[i], s[i + 1], s[i + 2], v, v - vmin);
+        d[i + 1] = (unsigned char)hsv_s(v, v - vmin);
+        d[i + 2] = (unsigned char)v;
     }
     Py_END_ALLOW_THREADS
     PyBuffer_Release(&bgr);
