@@ -1,5 +1,6 @@
 """Benchmark: refine_blobs on the four tracked windows of each frame, compiled (rig.vision._refine) against the Python
-path (refine_blobs_py), back to back and "cold" (after a 13 ms sleep, as the live loop between frames).
+path (refine_blobs_py): back to back ("warm"), after a 13 ms sleep as the live loop's between frames ("cold"), and
+after that sleep and the windows' decode, as in the loop ("live").
 
 Run: `python -m benchmarks.refine` (300 webcam-twin frames, rendered and MJPEG-encoded as tests/test_vision_blobs_batch
 does) or `python -m benchmarks.refine RUN_DIR` (a recorded run: RUN_DIR/frames/*.jpg and the manifest's calibration
@@ -67,7 +68,7 @@ def run_refine_benchmark(run_dir: str | None = None, frames: int = 300, cold_s: 
         seen.append((image, requests, cfg, axis))
         return real(image, requests, cfg, axis)
     detector_module.refine_blobs = spy
-    times = {"c_warm": [], "py_warm": [], "c_cold": [], "py_cold": []}
+    times = {k: [] for k in ("c_warm", "py_warm", "c_cold", "py_cold", "c_live", "py_live")}
     worst = {"x_y": 0.0, "contrast_rel": 0.0, "area_rel": 0.0, "cov": 0.0}
     identical = blobs = 0
     try:
@@ -77,10 +78,13 @@ def run_refine_benchmark(run_dir: str | None = None, frames: int = 300, cold_s: 
             if not seen:
                 continue
             args = seen[0]
+            boxes = [w for w, _ in args[1]]
             for name, fn in (("c", refine_blobs), ("py", refine_blobs_py)):
-                for mode in ("cold", "warm"):
-                    if mode == "cold":
+                for mode in ("cold", "warm", "live"):
+                    if mode != "warm":
                         time.sleep(cold_s)
+                    if mode == "live":       # as in the loop: the windows decoded just before
+                        args = (JpegPixels(data).windows(boxes),) + args[1:]
                     t0 = time.thread_time()
                     fn(*args)
                     times[f"{name}_{mode}"].append(time.thread_time() - t0)

@@ -28,4 +28,6 @@ echo "rig firmware sim from the wheel: $first"
 "$work/venv/bin/python" -c "from rig.hardware._open import firmware_dir; print('firmware sources:', firmware_dir())"
 # the partial JPEG decoder compiled into the wheel (rows), or not built (whole: no libjpeg headers when it was built)
 "$work/venv/bin/python" -c "from rig.hardware._jpeg import partial_decoder; print('JPEG decoder:', partial_decoder())"
+# the tracked markers' refinement compiled into the wheel (C), or not built (Python: no Python headers)
+"$work/venv/bin/python" -c "import rig.vision._blobs as b; print('marker refinement:', 'C' if b._refine else 'Python')"
 echo "wheel check passed"

@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Installs everything the rig and its tests need on a fresh Debian machine (as root): the AVR toolchain and
 # simavr for the firmware and firmware-in-the-loop tests, avrdude to flash a real Uno (make -C firmware flash),
-# libjpeg-turbo's headers for the partial JPEG decoder (rig.hardware._jpegrows, built by setup.py), then the
-# package with its test extra.
+# libjpeg-turbo's headers for the partial JPEG decoder (rig.hardware._jpegrows, built by setup.py) and Python's
+# for it and the marker refinement (rig.vision._refine), then the package with its test extra.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if command -v apt-get >/dev/null 2>&1; then

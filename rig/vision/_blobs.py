@@ -1,5 +1,6 @@
 """Blue blobs: a coarse full-frame search, and the subpixel centroid of one blob inside each of a few small windows
-(the windows of one call are refined together, on a mosaic of their pixels: the same values, fewer OpenCV calls).
+(the windows of one call are refined together, on a mosaic of their pixels: the same values, fewer OpenCV calls;
+or, when it is built, all in one call of the C extension rig.vision._refine, which follows this code's arithmetic).
 
 The centroid is the moment of a weight that is *linear in the marker's coverage* of each pixel: the pixel colour
 projected on the marker's chroma axis (grey removed), rescaled so that the surroundings read 0 and the marker 1.

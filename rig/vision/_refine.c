@@ -4,7 +4,7 @@
  * full-size buffer of which only the windows were decoded), what the Python path computes with ~25 OpenCV and
  * numpy calls: the HSV mask, its 8-connected components, the one nearest `near` (else the first of the largest),
  * the size and shape checks, the support / ring / hole / core masks, the chroma of each pixel, the levels (ring
- * median, core mean), the weight and its moments. The Python path (_refine_blobs_py) is the spec; this must equal
+ * median, core mean), the weight and its moments. The Python path (refine_blobs_py) is the spec; this must equal
  * it: the same None results, component, diameter, aspect and highlight count, and the floats within 1e-9. They
  * are bit-identical wherever OpenCV's arithmetic is reproduced here, which is everywhere but one place:
  *
@@ -18,8 +18,8 @@
  *  - cv2.mean with a mask: a double sum in raster order, times 1/n.
  *  - cv2.subtract(float32, scalar, mask), np.maximum(float32, contrast): float32 arithmetic.
  *  - cv2.moments: the 32x32-tile sums of OpenCV's own code. With IPP (the pip wheels) OpenCV computes float
- *    moments in IPP instead: the raw moments agree (they are exact sums here) but IPP's central moments differ in
- *    their last bits, so cov_px2 may differ by a few ulps (~1e-15 px^2).
+ *    moments in IPP instead: the raw moments agree (they are exact sums here) but IPP's central moments round
+ *    their own way, so cov_px2 differs in its last bits (up to 8e-14 px^2 seen).
  *
  * Compiled without fast-math and with -ffp-contract=off (setup.py): no operation is fused unless written so.
  * The GIL is released while the windows are computed.
