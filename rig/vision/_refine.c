@@ -244,18 +244,19 @@ static int refine_window(const unsigned char *image, Py_ssize_t row_stride, cons
     if (n > INT32_MAX / 8)          /* int labels, keys and indices */
         return -1;
 
-    /* Region masks (below): the component's box, 3 px around it, and a 1-px border of zeros; at most the
-     * window and 2 px more each way. */
-    const size_t pn = (size_t)(W + 2) * (H + 2);
-    const size_t size = ALIGN_UP(n * sizeof(int)) + ALIGN_UP((n + 1) * sizeof(int)) + ALIGN_UP((n + 1) * sizeof(keyed))
-                        + ALIGN_UP((n + 1) * sizeof(component)) + 3 * ALIGN_UP(pn * sizeof(float))
+    /* Provisional labels: at most one starts in each 2x2 block (its pixels are 8-neighbours). Region masks
+     * (below): the component's box, 3 px around it, and a 1-px border of zeros; at most the window and 2 px
+     * more each way. */
+    const size_t nl = (size_t)((W + 1) / 2) * ((H + 1) / 2) + 1, pn = (size_t)(W + 2) * (H + 2);
+    const size_t size = ALIGN_UP(n * sizeof(int)) + ALIGN_UP(nl * sizeof(int)) + ALIGN_UP(nl * sizeof(keyed))
+                        + ALIGN_UP(nl * sizeof(component)) + 3 * ALIGN_UP(pn * sizeof(float))
                         + ALIGN_UP(pn * sizeof(int)) + 11 * ALIGN_UP(pn);
     unsigned char *mem = scratch_get(size), *m = mem;
     if (!mem) return -1;
 #define CARVE(type, count) (type *)(m += ALIGN_UP((count) * sizeof(type)), m - ALIGN_UP((count) * sizeof(type)))
-    int *lab = CARVE(int, n), *parent = CARVE(int, n + 1);
-    keyed *order = CARVE(keyed, n + 1);
-    component *st = CARVE(component, n + 1);
+    int *lab = CARVE(int, n), *parent = CARVE(int, nl);
+    keyed *order = CARVE(keyed, nl);
+    component *st = CARVE(component, nl);
 
     /* The mask's 8-connected components: provisional labels in raster order (a union-find, the smaller root
      * winning), each gathering its pixels' box, area, sums and OpenCV's order key on the way. */
