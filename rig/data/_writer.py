@@ -259,9 +259,9 @@ class DatasetWriter:
                 pass
 
     # -- while running ---------------------------------------------------------------------------------------
-    def keeps_delivered(self, encoded: bytes | None, fourcc: str | None) -> bool:
+    def keeps_delivered(self, encoded: bytes | None, fourcc: str | None, as_delivered: bool = False) -> bool:
         """Whether a frame is written as the camera's own bytes (then ``add_frame`` needs no decoded image)."""
-        return self.frame_format == "camera" and encoded is not None and fourcc == "MJPG"
+        return (as_delivered or self.frame_format == "camera") and encoded is not None and fourcc == "MJPG"
 
     def add_frame(self, row: dict, image: np.ndarray | None, encoded: bytes | None = None,
                   fourcc: str | None = None, *, as_delivered: bool = False) -> None:
@@ -269,7 +269,7 @@ class DatasetWriter:
         ``camera`` and the camera's own JPEG (``encoded``, ``fourcc`` MJPG) the bytes are written as they came;
         ``as_delivered``: so, whatever the format (a corrupt frame: there is no picture to write)."""
         self._check_open()
-        keep = self.keeps_delivered(encoded, fourcc) or (as_delivered and encoded is not None and fourcc == "MJPG")
+        keep = self.keeps_delivered(encoded, fourcc, as_delivered)
         if image is not None or keep:
             rel = f"{FRAMES_DIR}/{int(row['frame']):06d}{'.jpg' if keep else self._ext}"
             row = {**row, "image": rel}

@@ -27,6 +27,10 @@ _COL_MARGIN = 16
 _ROW_GAP = 16
 
 
+def _undecodable(source: str, data, exc) -> CorruptFrameError:
+    return CorruptFrameError(f"{source}: a frame is not a decodable JPEG ({len(data)} bytes): {exc}")
+
+
 def decode_jpeg(data, source: str = "camera") -> np.ndarray:
     """A camera's JPEG as a BGR picture: libjpeg-turbo through simplejpeg (the same pixels as ``cv2.imdecode``,
     whose wrapper costs ~1.7x the time at 720p); a truncated or corrupt frame is a :class:`CorruptFrameError`."""
@@ -34,7 +38,7 @@ def decode_jpeg(data, source: str = "camera") -> np.ndarray:
     try:
         return simplejpeg.decode_jpeg(bytes(data), colorspace="BGR")
     except ValueError as exc:
-        raise CorruptFrameError(f"{source}: a frame is not a decodable JPEG ({len(data)} bytes): {exc}") from None
+        raise _undecodable(source, data, exc) from None
 
 
 _rows_checked: bool | None = None
@@ -74,7 +78,7 @@ class JpegPixels:
         try:
             height, width = simplejpeg.decode_jpeg_header(data)[:2]
         except ValueError as exc:
-            raise CorruptFrameError(f"{source}: a frame is not a decodable JPEG ({len(data)} bytes): {exc}") from None
+            raise _undecodable(source, data, exc) from None
         self.shape = (int(height), int(width), 3)
         self.keep = [tuple(int(v) for v in b) for b in keep]
         self._image: np.ndarray | None = None
@@ -122,8 +126,7 @@ class JpegPixels:
         try:
             _jpegrows.decode(self.data, self._image, w, h, np.asarray(rows, np.intc).tobytes(), x0, x1)
         except ValueError as exc:
-            raise CorruptFrameError(f"{self.source}: a frame is not a decodable JPEG ({len(self.data)} bytes): "
-                              f"{exc}") from None
+            raise _undecodable(self.source, self.data, exc) from None
         self.passes += 1
         # exact: the rows asked across the columns asked (the margin covers the crop's inexact right edge)
         self._done = [(x0 + (_COL_MARGIN if x0 > 0 else 0), y0, x1 - (_COL_MARGIN if x1 < w else 0), y1)

@@ -240,7 +240,6 @@ class SimCamera(CameraSource):
             self.drop_causes[cause] += n
         if shot is not None and shot.corrupt and data:    # a USB glitch: the frame's tail never arrived
             data = data[: len(data) * 3 // 5]
-            truth["corrupt"] = True
         if image is None and not self.lazy_jpeg:   # the reader decodes the camera's bytes, as a real MJPG camera's
             image = decode_jpeg(data, self.source)
         truth.update(markers_px=frame.markers_px, visible=frame.visible)
